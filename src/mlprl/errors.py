@@ -1,0 +1,17 @@
+"""Exception types shared across mlprl layers."""
+
+
+class MlprlError(Exception):
+    """Base class of mlprl's own errors."""
+
+
+class SimulationDiverged(MlprlError, FloatingPointError):
+    """A simulation produced non-finite or negative densities.
+
+    Attributes:
+        step: the solver step at which the divergence was detected.
+    """
+
+    def __init__(self, message: str, step: int) -> None:
+        super().__init__(message)
+        self.step = step
