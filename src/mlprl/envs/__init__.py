@@ -13,6 +13,9 @@ _ENVS = {
     "mlprl/FishCruising-v0": dict(
         entry_point="mlprl.envs.fish.env:FishCruisingEnv", max_episode_steps=50
     ),
+    "mlprl/ToyAttitude-v0": dict(
+        entry_point="mlprl.envs.toy:ToyAttitudeEnv", max_episode_steps=200
+    ),
 }
 
 for _env_id, _kwargs in _ENVS.items():
