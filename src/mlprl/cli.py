@@ -1,13 +1,14 @@
-"""The ``mlprl`` command line: bench (and, as they land, train, eval, report, render, demo).
+"""The ``mlprl`` command line: train, eval, report, render, demo and bench.
 
 Every subcommand imports its heavy modules lazily so that ``mlprl --help`` stays fast.
-User mistakes (bad option values) end with a one-line message and exit code 2, never a traceback.
+User mistakes (bad config values, unknown run folders, environments not installed) end with a
+one-line message and exit code 2, never a traceback. See docs/experiments.md.
 """
 
 from __future__ import annotations
 
 import json
-from enum import Enum
+from enum import StrEnum
 
 import typer
 
@@ -22,7 +23,7 @@ bench_app = typer.Typer(help="Benchmarks: LBM kernels, SAC updates, environment 
 app.add_typer(bench_app, name="bench")
 
 
-class Device(str, Enum):
+class Device(StrEnum):
     cpu = "cpu"
     cuda = "cuda"
 
@@ -65,9 +66,160 @@ def emit(result: dict, as_json: bool, title: str) -> None:
         console.print(f"{key}: {value}")
 
 
+def _user_errors():
+    """Exception types that are user mistakes (message, exit code 2)."""
+    from mlprl.experiments.config import ConfigError
+
+    return (ConfigError, ValueError, FileNotFoundError)
+
+
+@app.command("train")
+def train(
+    config: str | None = typer.Argument(None, help="YAML config file (see configs/)."),
+    out: str = typer.Option("runs", "--out", help="Folder that receives the run folder."),
+    overrides: list[str] = typer.Option(  # noqa: B008
+        [], "--set", help="Override a config field: --set sac.batch_size=64 (value parsed as YAML)."
+    ),
+    resume: str | None = typer.Option(None, "--resume", help="Continue the run in this folder."),
+    quiet: bool = typer.Option(False, "--quiet", help="Plain log lines instead of a progress bar."),
+    no_final_eval: bool = typer.Option(
+        False, "--no-final-eval", help="Skip the evaluation on the full task suite at the end."
+    ),
+) -> None:
+    """Train one method on one environment ladder (or resume a run with --resume DIR)."""
+    from mlprl.experiments.config import load_config
+    from mlprl.experiments.runner import TrainingRun
+
+    try:
+        if resume is not None:
+            if config is not None or overrides:
+                fail("--resume takes the run folder's own config; drop CONFIG and --set")
+            run = TrainingRun.resume(resume, quiet=quiet)
+        else:
+            if config is None:
+                fail("give a CONFIG file (e.g. configs/jfc-tiny.yaml) or --resume DIR")
+            cfg = load_config(config, overrides)
+            run = TrainingRun.create(cfg, out, quiet=quiet)
+    except _user_errors() as exc:
+        fail(str(exc))
+    typer.echo(f"run folder: {run.run_dir}")
+    info = run.run(final_eval=not no_final_eval)
+    typer.echo(
+        f"{info['status']}: {info['global_step']} steps, {info['train_wall_s']:.1f} s training, "
+        f"{info['lattice_updates']:.3e} lattice updates -> {run.run_dir}"
+    )
+    if info["status"] == "interrupted":
+        raise typer.Exit(130)
+
+
+@app.command("eval")
+def evaluate(
+    run_dir: str = typer.Argument(..., help="A run folder."),  # noqa: B008
+    tasks: str | None = typer.Option(None, "--tasks", help="Task suite (default: the config's, jfc21)."),
+    level: str = typer.Option("finest", "--level", help="finest, coarsest or a level index."),
+    checkpoint: str | None = typer.Option(
+        None, "--checkpoint", help="Checkpoint folder name or step (default: the latest)."
+    ),
+    no_variants: bool = typer.Option(
+        False, "--no-variants", help="Progressive runs: skip the Table III ablation steps."
+    ),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as one JSON object."),
+) -> None:
+    """Evaluate a run's checkpoint on a task suite (deterministic policy, Table II metrics)."""
+    from mlprl.experiments.runner import evaluate_run_dir
+
+    try:
+        result, path = evaluate_run_dir(run_dir, checkpoint, level, tasks, not no_variants)
+    except _user_errors() as exc:
+        fail(str(exc))
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{run_dir}: {result['suite']} at {result['level_label']}")
+    for col in ("policy", "avg reward/step", "pre-exits", "stable duration", "success ratio"):
+        table.add_column(col, justify="right")
+    for name, res in result["policies"].items():
+        s = res["summary"]
+        stable = "-" if s["stable_duration"] is None else f"{s['stable_duration']:.1f}"
+        table.add_row(
+            name, f"{s['avg_reward_per_step']:.3f}", str(s["pre_exits"]), stable,
+            f"{s['success_ratio']:.2f}",
+        )
+    Console().print(table)
+    typer.echo(f"written: {path}")
+
+
+@app.command("report")
+def report(
+    run_dirs: list[str] = typer.Argument(..., help="Run folders (several seeds per method are aggregated)."),  # noqa: B008
+    out: str = typer.Option("reports/latest", "--out", help="Report folder to write."),
+    snapshot_task: str = typer.Option(
+        "25", "--snapshot-task", help="Task of the Fig. 1 snapshot (as in mlprl render --task)."
+    ),
+    no_snapshot: bool = typer.Option(False, "--no-snapshot", help="Skip the Fig. 1 snapshot."),
+) -> None:
+    """Write report.md (Tables II and III, cost split) and the PNG figures (Figs. 1, 3, 4)."""
+    from mlprl.experiments.report import write_report
+
+    try:
+        path = write_report(run_dirs, out, snapshot_task=None if no_snapshot else snapshot_task)
+    except _user_errors() as exc:
+        fail(str(exc))
+    typer.echo(f"written: {path}")
+
+
+@app.command("render")
+def render(
+    run_dir: str = typer.Argument(..., help="A run folder."),  # noqa: B008
+    task: str = typer.Option(
+        "25", "--task", help="Goal angle in degrees (25, -10.5), #INDEX into the suite, or x,y (fish)."
+    ),
+    out: str = typer.Option("episode.gif", "--out", help="GIF (or PNG for the last frame) to write."),
+    level: str = typer.Option("finest", "--level", help="finest, coarsest or a level index."),
+    checkpoint: str | None = typer.Option(None, "--checkpoint", help="Checkpoint (default: latest)."),
+    fps: float = typer.Option(20.0, "--fps", min=1.0, max=120.0, help="Frames per second of the GIF."),
+    every: int = typer.Option(1, "--every", min=1, help="Keep every n-th control step as a frame."),
+) -> None:
+    """Run the trained policy for one task and write a GIF of the episode."""
+    from mlprl.experiments.render import render_run
+
+    try:
+        path, summary = render_run(run_dir, task, out, level, checkpoint, fps, every)
+    except _user_errors() as exc:
+        fail(str(exc))
+    typer.echo(f"written: {path} ({summary})")
+
+
+@app.command("demo")
+def demo(
+    out: str = typer.Option("reports/demo", "--out", help="Report folder."),
+    runs: str = typer.Option("runs/demo", "--runs", help="Folder of the demo's run folders."),
+    minutes: float | None = typer.Option(
+        None, "--minutes", min=0.5, max=24 * 60.0,
+        help="Target total duration in minutes (default: the demo file's, 20).",
+    ),
+    config: str | None = typer.Option(
+        None, "--config", help="Base config (default: configs/demo.yaml of this checkout)."
+    ),
+    overrides: list[str] = typer.Option([], "--set", help="Override a field of the base config."),  # noqa: B008
+    quiet: bool = typer.Option(False, "--quiet", help="Plain log lines instead of progress bars."),
+) -> None:
+    """The main job: progressive SAC vs plain SAC (equal wall time) vs PID, evaluated and reported."""
+    from mlprl.experiments.demo import run_demo
+
+    try:
+        path = run_demo(out, runs, minutes, config, overrides, quiet)
+    except _user_errors() as exc:
+        fail(str(exc))
+    typer.echo(f"demo report: {path}")
+
+
 @bench_app.command("lbm")
 def bench_lbm(
-    device: Device = typer.Option(Device.cpu, help="Where the fused kernels run."),
+    device: Device = typer.Option(Device.cpu, help="Where the fused kernels run."),  # noqa: B008
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
     repeats: int = typer.Option(5, min=5, help="Timed repeats per case (median reported)."),
     quick: bool = typer.Option(False, help="Small sizes only (a smoke run, not a measurement)."),
@@ -102,7 +254,7 @@ def bench_sac(
 def bench_env(
     env: str = typer.Option("jfc", help="Environment family: jfc or fish."),
     ladder: str = typer.Option("cpu", help="Ladder preset name."),
-    device: Device = typer.Option(Device.cpu, help="Simulation device."),
+    device: Device = typer.Option(Device.cpu, help="Simulation device."),  # noqa: B008
     repeats: int = typer.Option(5, min=1, help="Timed control steps per level (median)."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:

@@ -1,0 +1,91 @@
+"""Cost of one control step (0.2 s) of the fish environment at each level of a ladder.
+
+For every level: build the env, reset, run one warm-up control step (numba compilation, caches)
+with the documented travelling-wave gait, then time ``repeats`` further control steps and report
+the median wall seconds, the lattice-node updates per control step (``info["lattice_updates"]``),
+the lattice updates per second (MLUPS) and the ratio of each level's cost to the previous one's
+(expected 2^4 = 16 for a 2x refinement in 3-D with acoustic scaling; the MuJoCo-model level has
+no lattice and reports 0 updates).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import statistics
+import time
+from typing import Any
+
+import numpy as np
+
+from mlprl.envs.fish.gaits import travelling_wave
+from mlprl.envs.fish.ladders import get_ladder
+
+
+def run_env_bench(ladder: str = "cpu", device: str = "cpu", repeats: int = 5) -> dict[str, Any]:
+    """Seconds and lattice updates per control step per level of fish ladder ``ladder``."""
+    from mlprl.envs.fish.env import FishCruisingEnv
+
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    levels = get_ladder(ladder)
+    rows: list[dict[str, Any]] = []
+    for index, level in enumerate(levels):
+        env = FishCruisingEnv(ladder=ladder, level=index, device=device)
+        env.reset(seed=0)
+        env.step(travelling_wave(0))
+        times, updates = [], []
+        for k in range(1, repeats + 1):
+            t0 = time.perf_counter()
+            _, _, terminated, _, info = env.step(travelling_wave(k))
+            times.append(time.perf_counter() - t0)
+            updates.append(info["lattice_updates"])
+            if terminated:
+                env.reset(seed=0)
+        sec = statistics.median(times)
+        lu = int(statistics.median(updates))
+        row: dict[str, Any] = {
+            "level": index,
+            "name": level.name,
+            "cells_per_m": level.cells_per_m,
+            "seconds_per_control_step": sec,
+            "lattice_updates_per_control_step": lu,
+            "mlups": lu / sec / 1e6 if sec > 0 else 0.0,
+        }
+        if level.uses_lbm:
+            row.update(
+                grid=list(level.shape),
+                lbm_steps_per_control_step=int(round(env.control_dt_s / level.lbm_dt_s)),
+                markers=int(env.coupling.markers.count),
+                tau=float(env.coupling.units.tau),
+            )
+        rows.append(row)
+        env.close()
+    for prev, row in zip(rows[:-1], rows[1:], strict=True):
+        if prev["lattice_updates_per_control_step"] > 0:
+            row["update_ratio_to_previous"] = (
+                row["lattice_updates_per_control_step"] / prev["lattice_updates_per_control_step"]
+            )
+            row["time_ratio_to_previous"] = (
+                row["seconds_per_control_step"] / prev["seconds_per_control_step"]
+            )
+    return {
+        "benchmark": "env_fish",
+        "ladder": ladder,
+        "device": device,
+        "repeats": repeats,
+        "levels": rows,
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "numba_threads": _numba_threads(),
+        },
+        "gait": "travelling_wave (mlprl.envs.fish.gaits)",
+        "numpy": np.__version__,
+    }
+
+
+def _numba_threads() -> int:
+    import numba
+
+    return int(numba.get_num_threads())

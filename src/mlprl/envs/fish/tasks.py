@@ -1,0 +1,55 @@
+"""Target positions for the fish cruising task.
+
+FishGym's cruising task puts one target 2 m straight ahead of the start (DESIGN.md section 1,
+``fishgym_koi_no_fin.json`` ``cruising_task``). For evaluation we also use targets in eight
+directions at two distances; the fish always starts at the origin heading +x, so a direction is the
+target's bearing from the initial heading.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["TASK_SETS", "get_task_set", "ring_targets"]
+
+
+def ring_targets(
+    distances_m: tuple[float, ...], n_directions: int
+) -> tuple[tuple[float, float], ...]:
+    """Targets ``(x, y)`` in m at each distance and ``n_directions`` bearings 360/n apart from +x.
+
+    Order: distance-major, bearing 0 first, counter-clockwise (towards +y = the fish's left).
+    """
+    if n_directions < 1:
+        raise ValueError(f"n_directions must be >= 1, got {n_directions}")
+    if not distances_m or min(distances_m) <= 0:
+        raise ValueError(f"distances_m must be non-empty and > 0, got {distances_m}")
+    out = []
+    for dist in distances_m:
+        for k in range(n_directions):
+            ang = 2.0 * math.pi * k / n_directions
+            out.append((round(dist * math.cos(ang), 12), round(dist * math.sin(ang), 12)))
+    return tuple(out)
+
+
+TASK_SETS: dict[str, tuple[tuple[float, float], ...]] = {
+    "cruise": ((2.0, 0.0),),
+    "ring16": ring_targets((1.0, 2.0), 8),
+    "front5": tuple(
+        (round(2.0 * math.cos(a), 12), round(2.0 * math.sin(a), 12))
+        for a in (-math.pi / 4, -math.pi / 8, 0.0, math.pi / 8, math.pi / 4)
+    ),
+}
+"""Named target sets (world ``(x, y)`` in m, start at the origin heading +x):
+
+- ``cruise``: FishGym's single target 2 m ahead.
+- ``ring16``: 8 bearings (every 45 deg) at 1 m and 2 m (the evaluation set).
+- ``front5``: 5 bearings within +-45 deg of ahead at 2 m (easier, for quick training checks).
+"""
+
+
+def get_task_set(name: str) -> tuple[tuple[float, float], ...]:
+    """The targets of task set ``name`` (a key of :data:`TASK_SETS`)."""
+    if name not in TASK_SETS:
+        raise ValueError(f"task set must be one of {sorted(TASK_SETS)}, got {name!r}")
+    return TASK_SETS[name]

@@ -1,0 +1,485 @@
+"""Typed experiment configs: one YAML file per run, validated by pydantic in one place.
+
+A config has sections (``env``, ``sac``, ``schedule``, ``filter``, ``progressive``, ``pid``,
+``train``, ``eval``, ``devices``) and two top-level fields (``method``, ``seed``). Every field has
+a default and a docstring (shown by :func:`config_reference` and in ``docs/experiments.md``).
+
+Loading is strict: an unknown key, a value of the wrong type (``"5"`` for an integer, ``true`` for
+a number) or a value out of range raises :class:`ConfigError` whose message names the field by its
+dotted path (``sac.batch_size``) and says what is allowed. The CLI turns that into a one-line
+message and exit code 2.
+
+``--set key=value`` overrides use the same dotted paths; the value is parsed as YAML
+(``--set schedule.level_steps=[200,200]``, ``--set method=sac``).
+
+Budgets. Every stage ends on its step budget (``schedule.level_steps``, ``filter_steps``,
+``sac_steps``) or on its wall-clock budget (``schedule.level_seconds``, ``filter_seconds``,
+``sac_seconds``), whichever comes first; ``schedule.wall_budget_s`` caps the whole training
+instead. Wall budgets count training time only (evaluation and checkpoint time excluded).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+METHODS = ("progressive", "sac", "sac-mr", "pid")
+
+
+class ConfigError(ValueError):
+    """A config file or override is invalid; the message names the field and what is allowed."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(
+        extra="forbid", strict=True, use_attribute_docstrings=True, validate_assignment=True
+    )
+
+
+def _check_increasing_levels(levels: list[int] | None) -> list[int] | None:
+    if levels is not None:
+        if not levels:
+            raise ValueError("must name at least one level or be null")
+        if min(levels) < 0:
+            raise ValueError(f"must be >= 0, got {levels}")
+        if any(b <= a for a, b in zip(levels, levels[1:], strict=False)):
+            raise ValueError(f"must be strictly increasing (coarse to fine), got {levels}")
+    return levels
+
+
+class EnvSettings(_Section):
+    """Which environment ladder to train on."""
+
+    id: str = "mlprl/JetFlowControl-v0"
+    """Gymnasium id of the environment: ``mlprl/JetFlowControl-v0``, ``mlprl/ToyAttitude-v0`` or ``mlprl/FishCruising-v0``."""
+    ladder: str = "tiny"
+    """Named resolution ladder of that environment, coarse to fine (jet: ``tiny``, ``cpu``, ``paper``; toy: ``default``; fish: ``cpu``, ``paper``)."""
+    levels: list[int] | None = None
+    """Indices of the ladder levels to use, coarse to fine (e.g. ``[0, 2]``); ``null`` uses every level of the ladder."""
+    history_length: int = Field(8, ge=1, le=64)
+    """Length l of the observation window s^p_t = (o_{t-l+1}, ..., o_t) (paper: 8)."""
+    max_episode_steps: int | None = Field(None, ge=1, le=1_000_000)
+    """Episode horizon in control steps, in training and evaluation; ``null`` keeps the horizon set at registration (jet and toy: 200)."""
+    kwargs: dict[str, Any] = Field(default_factory=dict)
+    """Extra keyword arguments passed to ``gymnasium.make`` for every level."""
+
+    _check_levels = field_validator("levels")(_check_increasing_levels)
+
+
+class SACSettings(_Section):
+    """Soft actor-critic hyper-parameters shared by every learning method."""
+
+    batch_size: int = Field(256, ge=1, le=65_536)
+    """Minibatch size of each gradient update (paper Table I: 256)."""
+    learning_rate: float = Field(1e-3, gt=0.0, le=1.0)
+    """Adam learning rate of actor, critic and entropy coefficient (paper Table I: 1e-3)."""
+    hidden_sizes: list[int] = Field(default_factory=lambda: [256, 256])
+    """Hidden layer widths of actor and critic MLPs."""
+    gamma: float = Field(0.99, ge=0.0, le=1.0)
+    """Discount factor of returns."""
+    tau: float = Field(0.005, gt=0.0, le=1.0)
+    """Polyak coefficient of the target critic update."""
+    buffer_size: int = Field(100_000, ge=1, le=100_000_000)
+    """Replay buffer capacity in transitions."""
+    learning_starts: int = Field(500, ge=0, le=10_000_000)
+    """Control steps of random actions collected before the first update of each stage that starts with an empty buffer."""
+    train_freq: int = Field(1, ge=1, le=10_000)
+    """Control steps between two rounds of gradient updates."""
+    gradient_steps: int = Field(1, ge=1, le=10_000)
+    """Gradient updates per round."""
+    init_alpha: float = Field(1.0, gt=0.0, le=100.0)
+    """Initial entropy coefficient alpha."""
+    autotune_alpha: bool = True
+    """Tune alpha automatically towards ``target_entropy``; ``false`` keeps it at ``init_alpha``."""
+    target_entropy: float | None = Field(None, ge=-1000.0, le=1000.0)
+    """Entropy target of the alpha tuning; ``null`` = -dim(A)."""
+
+    @field_validator("hidden_sizes")
+    @classmethod
+    def _check_hidden(cls, hidden: list[int]) -> list[int]:
+        if not hidden or any(h < 1 or h > 65_536 for h in hidden):
+            raise ValueError(f"must be a non-empty list of widths in [1, 65536], got {hidden}")
+        return hidden
+
+
+def _check_seconds(seconds: list[float] | None) -> list[float] | None:
+    if seconds is not None and (
+        not seconds or any(not math.isfinite(s) or s <= 0 or s > 1e8 for s in seconds)
+    ):
+        raise ValueError(f"must be a non-empty list of seconds in (0, 1e8], got {seconds}")
+    return seconds
+
+
+class ScheduleSettings(_Section):
+    """How long each stage trains: control-step budgets and optional wall-clock budgets."""
+
+    level_steps: list[int] = Field(default_factory=lambda: [3000, 3000])
+    """Control steps per ladder level, coarse to fine: progressive = base stage at level 0 and the residual stage at each finer level; sac-mr = training at each level. Its length must equal the number of levels used."""
+    filter_steps: int = Field(1000, ge=0, le=100_000_000)
+    """Progressive only: control steps of each filter stage (one per finer level; 0 skips filter training)."""
+    sac_steps: int | None = Field(None, ge=1, le=100_000_000)
+    """Plain SAC: control steps at the finest level; ``null`` = the progressive total (sum of level_steps plus the filter stages)."""
+    level_seconds: list[float] | None = None
+    """Wall-clock budget (training seconds) per ladder level, parallel to ``level_steps``; a stage ends on whichever budget is spent first; ``null`` = steps only. Needs ``filter_seconds`` for progressive runs with more than one level."""
+    filter_seconds: float | None = Field(None, gt=0.0, le=1e8)
+    """Progressive only: wall-clock budget of each filter stage (used with ``level_seconds``)."""
+    sac_seconds: float | None = Field(None, gt=0.0, le=1e8)
+    """Plain SAC: wall-clock budget; ``null`` = the progressive total of ``level_seconds`` and ``filter_seconds`` if those are set (equal wall time), else steps only."""
+    wall_budget_s: float | None = Field(None, gt=0.0, le=1e8)
+    """Wall-clock cap of the whole training (seconds, evaluation and checkpoints excluded); ``null`` = no cap. Not combinable with per-stage seconds."""
+
+    _check_level_seconds = field_validator("level_seconds")(_check_seconds)
+
+    @field_validator("level_steps")
+    @classmethod
+    def _check_level_steps(cls, steps: list[int]) -> list[int]:
+        if not steps or any(s < 1 or s > 100_000_000 for s in steps):
+            raise ValueError(f"must be a non-empty list of step counts in [1, 1e8], got {steps}")
+        return steps
+
+    @model_validator(mode="after")
+    def _check_budgets(self) -> ScheduleSettings:
+        if self.level_seconds is not None and len(self.level_seconds) != len(self.level_steps):
+            raise ValueError(
+                f"schedule.level_seconds has {len(self.level_seconds)} entries but "
+                f"schedule.level_steps has {len(self.level_steps)}; give one per level"
+            )
+        per_stage = self.level_seconds is not None or self.sac_seconds is not None
+        if per_stage and self.wall_budget_s is not None:
+            raise ValueError(
+                "schedule.wall_budget_s cannot be combined with per-stage seconds "
+                "(level_seconds / sac_seconds); use one or the other"
+            )
+        return self
+
+
+class FilterSettings(_Section):
+    """Progressive only: the undercomplete auto-encoder state filters and their loss J_F."""
+
+    bottleneck_dim: int = Field(8, ge=1, le=4096)
+    """Width of the auto-encoder's narrowest layer (undercomplete: smaller than the window)."""
+    hidden_sizes: list[int] = Field(default_factory=lambda: [64])
+    """Widths of the encoder's hidden layers (the decoder mirrors them)."""
+    level_gamma: float = Field(0.5, ge=0.0, le=1.0)
+    """Level discount gamma of J_F = sum_k gamma^(k-1) ||s^{p,k+1} - s^{p,k}||^2 (paper: 0.5)."""
+    loss_weight: float = Field(3e3, ge=0.0, le=1e9)
+    """omega_F in J_A = J_pi + omega_F J_F (paper: 3e3)."""
+    critic_input_grad: bool = False
+    """Let the filter also receive J_pi's gradient through the critic input (default: through the action only; see docs/method.md)."""
+
+    @field_validator("hidden_sizes")
+    @classmethod
+    def _check_hidden(cls, hidden: list[int]) -> list[int]:
+        if any(h < 1 or h > 65_536 for h in hidden):
+            raise ValueError(f"must be a list of widths in [1, 65536], got {hidden}")
+        return hidden
+
+
+class PlateauSettings(_Section):
+    """Optional early end of a stage when its episode returns stop improving (see docs/method.md)."""
+
+    enabled: bool = False
+    """Use the plateau rule; ``false`` = stages end on their budgets only."""
+    window: int = Field(10, ge=1, le=100_000)
+    """Episodes in the moving average of returns."""
+    patience: int = Field(20, ge=1, le=100_000)
+    """Episodes without improvement before the stage ends."""
+    min_delta: float = Field(0.01, ge=0.0, le=1e6)
+    """Relative improvement that counts as progress."""
+    min_fraction: float = Field(0.3, ge=0.0, le=1.0)
+    """Share of the stage's step budget always trained before the rule may fire."""
+
+
+class ProgressiveSettings(_Section):
+    """Progressive only: residual modules, critic input and the plateau rule."""
+
+    residual_init_log_std: float = Field(-5.0, ge=-20.0, le=2.0)
+    """Initial pre-squash log std of a new residual module (its mean starts at exactly 0)."""
+    critic_input: Literal["filtered", "raw"] = "filtered"
+    """What the critic sees: the fully filtered state (the paper) or the raw window."""
+    plateau: PlateauSettings = Field(default_factory=PlateauSettings)
+    """Plateau early stop of each stage (all learning methods)."""
+
+
+class PIDSettings(_Section):
+    """The PID baseline's automatic gain search."""
+
+    tuning_goals_deg: list[float] = Field(default_factory=lambda: [-30.0, 15.0, 45.0])
+    """Goal angles (degrees) of the episodes the gain search scores candidate gains on."""
+    search_evaluations: int = Field(40, ge=1, le=100_000)
+    """Number of candidate gain sets evaluated by the search (grid + Nelder-Mead)."""
+    tuning_level: Literal["finest", "coarsest"] | int = "finest"
+    """Ladder level (index into the levels used, or finest/coarsest) of the tuning episodes."""
+    direction_band: float = Field(0.05, gt=0.0, le=1e6)
+    """|PID output| at which the jet direction saturates (a0 = clip(u / band, -1, 1))."""
+    gains: list[float] | None = None
+    """Fixed gains [Kp, Ki, Kd]; when given no search is run."""
+
+    @field_validator("tuning_goals_deg")
+    @classmethod
+    def _check_goals(cls, goals: list[float]) -> list[float]:
+        if not goals or any(not math.isfinite(g) or abs(g) >= 80.0 for g in goals):
+            raise ValueError(f"must be a non-empty list of angles in (-80, 80) degrees, got {goals}")
+        return goals
+
+    @field_validator("gains")
+    @classmethod
+    def _check_gains(cls, gains: list[float] | None) -> list[float] | None:
+        if gains is not None and (len(gains) != 3 or not all(math.isfinite(g) for g in gains)):
+            raise ValueError(f"must be three finite numbers [Kp, Ki, Kd] or null, got {gains}")
+        return gains
+
+
+class TrainSettings(_Section):
+    """Checkpointing, periodic evaluation and logging during training."""
+
+    checkpoint_every_steps: int = Field(1000, ge=1, le=100_000_000)
+    """Write a checkpoint every this many control steps (and always at each stage boundary); a killed run loses at most this many steps."""
+    keep_checkpoints: int = Field(2, ge=1, le=1000)
+    """How many periodic checkpoints to keep (stage-boundary checkpoints are always kept)."""
+    eval_every_steps: int = Field(1000, ge=0, le=100_000_000)
+    """Evaluate the deterministic policy every this many control steps (0 = only at stage ends); feeds the Fig. 4 curves."""
+    eval_tasks: list[int] = Field(default_factory=lambda: [2, 6, 10, 14, 18])
+    """Indices into the ``eval.suite`` tasks of the periodic evaluation (jfc21 default: -40, -20, 0, +20, +40 degrees): a cheap subset of the suite."""
+    eval_level: Literal["finest", "current"] = "finest"
+    """Level of the periodic evaluation: the finest level (comparable across methods) or the level being trained."""
+    log_every_steps: int = Field(50, ge=1, le=1_000_000)
+    """Write training scalars (losses, alpha, counters) every this many control steps."""
+
+    @field_validator("eval_tasks")
+    @classmethod
+    def _check_tasks(cls, tasks: list[int]) -> list[int]:
+        if not tasks or any(t < 0 for t in tasks) or len(set(tasks)) != len(tasks):
+            raise ValueError(f"must be a non-empty list of distinct task indices >= 0, got {tasks}")
+        return tasks
+
+
+class EvalSettings(_Section):
+    """The task-suite evaluation (Table II) and its metrics."""
+
+    suite: str = "jfc21"
+    """Task suite: ``jfc21`` = 21 goals from -50 to +50 degrees in 5-degree steps (jet and toy); fish: a name of ``mlprl.envs.fish.tasks.TASK_SETS``."""
+    level: Literal["finest", "coarsest"] | int = "finest"
+    """Ladder level the policy is evaluated at (index into the levels used, or finest/coarsest)."""
+    stable_tolerance_deg: float = Field(1.0, gt=0.0, le=90.0)
+    """A control step is stable when the attitude error is within this many degrees (paper: 1)."""
+    success_consecutive_steps: int = Field(10, ge=1, le=1_000_000)
+    """An episode succeeds when it is stable for at least this many consecutive control steps (paper: 10)."""
+    seed: int = Field(12345, ge=0, le=2**31 - 1)
+    """Seed of the evaluation episodes' resets (task i uses seed + i)."""
+
+
+class DeviceSettings(_Section):
+    """Where the simulation and the learner run, and how many threads each gets."""
+
+    sim_device: Literal["cpu", "cuda"] = "cpu"
+    """Device of the environment's simulation (the paper simulated on the GPU)."""
+    learner_device: Literal["cpu", "cuda"] = "cpu"
+    """Device of the networks and updates (the paper trained on the CPU)."""
+    sim_threads: int = Field(1, ge=1, le=1024)
+    """CPU threads of the simulation kernels (``numba.set_num_threads``; at most the cores numba sees)."""
+    learner_threads: int = Field(1, ge=1, le=1024)
+    """CPU threads of torch (``torch.set_num_threads``)."""
+
+
+class ExperimentConfig(_Section):
+    """One training run: method, environment ladder, budgets, evaluation, devices."""
+
+    method: Literal["progressive", "sac", "sac-mr", "pid"] = "progressive"
+    """Training method: multi-level progressive SAC, plain SAC at the finest level, SAC w/ multi-resolution (coarse to fine), or the PID baseline."""
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    """Seed of every random number generator of the run."""
+    env: EnvSettings = Field(default_factory=EnvSettings)
+    """Environment ladder."""
+    sac: SACSettings = Field(default_factory=SACSettings)
+    """SAC hyper-parameters."""
+    schedule: ScheduleSettings = Field(default_factory=ScheduleSettings)
+    """Stage budgets."""
+    filter: FilterSettings = Field(default_factory=FilterSettings)
+    """State filters (progressive)."""
+    progressive: ProgressiveSettings = Field(default_factory=ProgressiveSettings)
+    """Residual modules, critic input, plateau rule."""
+    pid: PIDSettings = Field(default_factory=PIDSettings)
+    """PID baseline gain search."""
+    train: TrainSettings = Field(default_factory=TrainSettings)
+    """Checkpoints, periodic evaluation, logging."""
+    eval: EvalSettings = Field(default_factory=EvalSettings)
+    """Task-suite evaluation."""
+    devices: DeviceSettings = Field(default_factory=DeviceSettings)
+    """Devices and threads."""
+
+# ----------------------------------------------------------------------------------------------
+# loading
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-3`` as a float (YAML 1.1 insists on ``1.0e-3``)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+][0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """Parse YAML text; a syntax error becomes a :class:`ConfigError` naming ``where``."""
+    try:
+        return yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{where}: not valid YAML ({exc})".replace("\n", " ")) from None
+
+
+def _format_loc(loc: tuple) -> str:
+    return ".".join(str(p) for p in loc) or "<root>"
+
+
+def _section_fields(loc: tuple) -> list[str]:
+    """Allowed keys of the section that ``loc`` points into (for unknown-key messages)."""
+    model: type[BaseModel] = ExperimentConfig
+    for part in loc[:-1]:
+        field = model.model_fields.get(str(part))
+        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
+            return []
+        model = field.annotation
+    return sorted(model.model_fields)
+
+
+def _field_loc(loc: tuple) -> tuple:
+    """The part of an error location that names fields (drops union-member tags like ``int``)."""
+    model: Any = ExperimentConfig
+    out: list[Any] = []
+    for part in loc:
+        if isinstance(part, int):  # a list index
+            out.append(part)
+            continue
+        fields = getattr(model, "model_fields", None)
+        if fields is None or str(part) not in fields:
+            if fields is None and not out:
+                out.append(part)
+            elif fields is not None:
+                out.append(part)  # an unknown key: keep it, it is the field the user wrote
+            break
+        out.append(part)
+        ann = fields[str(part)].annotation
+        model = ann if isinstance(ann, type) and issubclass(ann, BaseModel) else None
+    return tuple(out)
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    """One line per problem: ``config field 'sac.batch_size': <what is wrong> (got <value>)``.
+
+    Errors of the alternatives of one union field (e.g. ``finest``/``coarsest`` or an integer)
+    are merged into one message.
+    """
+    merged: dict[str, list[str]] = {}
+    inputs: dict[str, Any] = {}
+    for err in exc.errors():
+        loc = _field_loc(tuple(err["loc"]))
+        name = _format_loc(loc)
+        if err["type"] == "extra_forbidden":
+            allowed = _section_fields(loc)
+            hint = f" (allowed keys: {', '.join(allowed)})" if allowed else ""
+            merged.setdefault(name, []).append(f"unknown key{hint}")
+        elif err["type"] == "value_error":
+            msg = str(err.get("ctx", {}).get("error", err["msg"]))
+            merged.setdefault(name, []).append(msg)
+        else:
+            msg = err["msg"]
+            if merged.get(name) and msg.startswith("Input should be "):
+                msg = msg[len("Input should be ") :]
+            merged.setdefault(name, []).append(msg)
+            inputs[name] = err["input"]
+    lines = []
+    for name, msgs in merged.items():
+        unique = list(dict.fromkeys(msgs))
+        text = " or ".join(unique)
+        got = f" (got {inputs[name]!r})" if name in inputs else ""
+        where = f"config field '{name}'" if name != "<root>" else "config"
+        lines.append(f"{where}: {text}{got}")
+    return "; ".join(lines)
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``key.sub=value`` overrides (value parsed as YAML) to a nested dict, in place."""
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected key=value, e.g. sac.batch_size=64")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if not key or any(not p for p in parts):
+            raise ConfigError(f"--set {item!r}: empty key part in {key!r}")
+        value = parse_yaml(raw, f"--set {key}") if raw.strip() else ""
+        node = data
+        for i, part in enumerate(parts[:-1]):
+            child = node.get(part)
+            if child is None:
+                child = {}
+                node[part] = child
+            if not isinstance(child, dict):
+                raise ConfigError(
+                    f"--set {key}: '{'.'.join(parts[: i + 1])}' is a value, not a section"
+                )
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def build_config(data: Any, overrides: list[str] | None = None, where: str = "config") -> ExperimentConfig:
+    """Validate a parsed config (dict) with optional overrides into an :class:`ExperimentConfig`."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: the top level must be a mapping of sections, got {type(data).__name__}")
+    data = apply_overrides(data, list(overrides or []))
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc)) from None
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
+    """Read a YAML config file, apply overrides and validate it."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file {str(path)!r} does not exist")
+    return build_config(parse_yaml(path.read_text(), str(path)), overrides, where=str(path))
+
+
+def dump_config(config: ExperimentConfig) -> str:
+    """The resolved config as YAML (every field, defaults included); loads back identically."""
+    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
+
+
+def config_reference() -> str:
+    """Markdown table of every config field: dotted key, type, default, description."""
+    rows = ["| key | type | default | description |", "|---|---|---|---|"]
+
+    def walk(model: type[BaseModel], prefix: str) -> None:
+        for name, field in model.model_fields.items():
+            ann = field.annotation
+            if isinstance(ann, type) and issubclass(ann, BaseModel):
+                walk(ann, f"{prefix}{name}.")
+                continue
+            default = field.get_default(call_default_factory=True)
+            type_name = getattr(ann, "__name__", None) or str(ann).replace("typing.", "")
+            rows.append(
+                f"| `{prefix}{name}` | `{type_name}` | `{default!r}` | {field.description or ''} |"
+            )
+
+    walk(ExperimentConfig, "")
+    return "\n".join(rows)

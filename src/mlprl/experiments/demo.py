@@ -1,0 +1,404 @@
+"""``mlprl demo``: progressive SAC against plain SAC (equal wall time) and PID, evaluated and reported.
+
+The demo file (``configs/demo.yaml``) has two sections: ``demo`` (:class:`DemoSettings`, the
+planner) and ``experiment`` (an :class:`ExperimentConfig` shared by every method; ``method`` and
+the budgets are set by the planner).
+
+Plan. The demo first measures, on this machine, the simulation cost of one control step at each
+level used and the cost of one SAC gradient update with the config's sizes. From these it
+predicts the fixed costs (suite evaluations: three policies of the progressive run for Table III,
+one per other method; periodic evaluations; the PID gain search; start-up) and gives each learning
+method the same training wall-time budget with what is left of ``minutes``:
+
+- progressive: ``base_share`` of the budget at the coarsest level, ``filter_share`` per filter
+  stage, the rest split evenly over the residual stages;
+- sac: the whole budget at the finest level (``schedule.sac_seconds``).
+
+Step budgets are set out of reach, so the wall budgets decide. With ``parallel: 2`` (default) the
+jobs run as two concurrent ``mlprl train`` processes with one thread each (one core each on a
+2-core machine): progressive in one lane, sac then pid in the other, so both learners see the same
+machine load. The report states the plan, the measured costs and the concurrency.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from mlprl.experiments.config import (
+    ConfigError,
+    ExperimentConfig,
+    apply_overrides,
+    build_config,
+    dump_config,
+    parse_yaml,
+)
+from mlprl.experiments.envs import make_env, plan_ladder, task_suite
+from mlprl.experiments.runfolder import atomic_write_json, atomic_write_text
+
+
+class DemoSettings(BaseModel):
+    """The demo planner (section ``demo`` of the demo file)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True)
+
+    minutes: float = Field(20.0, gt=0.0, le=24 * 60.0)
+    """Target total duration (training, evaluations, report); ``--minutes`` overrides it."""
+    methods: list[Literal["progressive", "sac", "sac-mr", "pid"]] = Field(
+        default_factory=lambda: ["progressive", "sac", "pid"]
+    )
+    """Methods to run; the learning ones get equal training wall time."""
+    parallel: int = Field(2, ge=1, le=64)
+    """Concurrent training processes (lanes); 2 on a 2-core machine, 1 = one after the other."""
+    base_share: float = Field(0.6, gt=0.0, lt=1.0)
+    """Progressive: share of the training budget spent at the coarsest level."""
+    filter_share: float = Field(0.08, ge=0.0, lt=1.0)
+    """Progressive: share of the training budget of each filter stage."""
+    periodic_evals: int = Field(5, ge=1, le=1000)
+    """Periodic evaluations (Fig. 4 points) planned per learning run, besides those at stage ends."""
+    startup_s: float = Field(45.0, ge=0.0, le=3600.0)
+    """Predicted start-up seconds per job (imports, env construction, kernel compilation)."""
+    report_s: float = Field(45.0, ge=0.0, le=3600.0)
+    """Predicted seconds of the report (figures, the Fig. 1 episode)."""
+    min_train_s: float = Field(20.0, gt=0.0, le=1e6)
+    """Smallest acceptable training budget per learning method; less is an error."""
+    probe_steps: int = Field(4, ge=1, le=1000)
+    """Control steps timed per level to measure the simulation cost (after one warm-up step)."""
+    snapshot_task: str = "25"
+    """Task of the Fig. 1 snapshot (as ``mlprl render --task``)."""
+
+
+def default_demo_file() -> Path:
+    """``configs/demo.yaml`` of the source checkout this package runs from."""
+    import mlprl
+
+    return Path(mlprl.__file__).resolve().parents[2] / "configs" / "demo.yaml"
+
+
+def load_demo(path: str | Path | None, overrides: list[str]) -> tuple[DemoSettings, ExperimentConfig]:
+    """Read a demo file; ``--set demo.x=...`` goes to the planner, other keys to the experiment."""
+    path = Path(path) if path is not None else default_demo_file()
+    if not path.is_file():
+        raise ConfigError(f"demo config {str(path)!r} does not exist (give --config FILE)")
+    data = parse_yaml(path.read_text(), str(path)) or {}
+    if not isinstance(data, dict) or set(data) - {"demo", "experiment"}:
+        raise ConfigError(f"{path}: the demo file has two sections, demo and experiment")
+    demo_data = dict(data.get("demo") or {})
+    exp_data = dict(data.get("experiment") or {})
+    demo_over = [o[len("demo."):] for o in overrides if o.startswith("demo.")]
+    exp_over = [o for o in overrides if not o.startswith("demo.")]
+    apply_overrides(demo_data, demo_over)
+    try:
+        demo = DemoSettings.model_validate(demo_data)
+    except ValidationError as exc:
+        msgs = [
+            f"config field 'demo.{'.'.join(str(p) for p in e['loc'])}': {e['msg']}"
+            + (f" (got {e['input']!r})" if e["type"] != "extra_forbidden" else " (unknown key)")
+            for e in exc.errors()
+        ]
+        raise ConfigError("; ".join(msgs)) from None
+    return demo, build_config(exp_data, exp_over, where=str(path))
+
+
+# ---------------------------------------------------------------------------------- measuring
+def measure_costs(cfg: ExperimentConfig, probe_steps: int) -> dict[str, Any]:
+    """Median wall seconds per control step at each level used, and per SAC update."""
+    import torch
+
+    from mlprl.experiments.runner import apply_devices
+
+    apply_devices(cfg)
+    plan = plan_ladder(cfg.env, cfg.devices.sim_device)
+    levels = []
+    horizon = None
+    obs_dim = action_dim = 0
+    for i in range(len(plan.make_kwargs)):
+        env = make_env(plan, i, cfg.env)
+        try:
+            obs_dim = sum(int(np.prod(s.shape)) for s in env.observation_space.spaces.values())
+            action_dim = int(env.action_space.shape[0])
+            horizon = env.spec.max_episode_steps if env.spec is not None else horizon
+            tasks = task_suite(cfg.env.id, cfg.eval.suite)
+            env.reset(seed=0, options=tasks[len(tasks) // 2].options)
+            action = np.full(action_dim, 0.3, dtype=np.float32)
+            env.step(action)  # warm-up (compilation, caches)
+            times = []
+            lattice = 0
+            for _ in range(probe_steps):
+                t0 = time.perf_counter()
+                _, _, term, trunc, info = env.step(action)
+                times.append(time.perf_counter() - t0)
+                lattice = int(info.get("lattice_updates", 0))
+                if term or trunc:
+                    env.reset(seed=0, options=tasks[len(tasks) // 2].options)
+            levels.append({"level": i, "make_kwargs": dict(plan.make_kwargs[i]),
+                           "step_s": statistics.median(times), "lattice_updates_per_step": lattice})
+        finally:
+            env.close()
+    from mlprl.rl.buffer import ReplayBuffer
+    from mlprl.rl.config import SACConfig
+    from mlprl.rl.sac import SAC
+
+    with torch.random.fork_rng(devices=[]):
+        sac = SAC(obs_dim, action_dim, SACConfig(batch_size=cfg.sac.batch_size,
+                                        hidden_sizes=tuple(cfg.sac.hidden_sizes),
+                                        device=cfg.devices.learner_device))
+        buf = ReplayBuffer(obs_dim, action_dim, 4 * cfg.sac.batch_size, seed=0)
+        rng = np.random.default_rng(0)
+        n = 4 * cfg.sac.batch_size
+        buf.add_batch(rng.standard_normal((n, obs_dim)).astype(np.float32),
+                      rng.uniform(-1, 1, (n, action_dim)).astype(np.float32),
+                      rng.standard_normal(n).astype(np.float32),
+                      rng.standard_normal((n, obs_dim)).astype(np.float32),
+                      np.zeros(n, dtype=np.float32))
+        for _ in range(3):
+            sac.update(buf.sample(cfg.sac.batch_size))
+        times = []
+        for _ in range(15):
+            t0 = time.perf_counter()
+            sac.update(buf.sample(cfg.sac.batch_size))
+            times.append(time.perf_counter() - t0)
+    update_s = statistics.median(times) * cfg.sac.gradient_steps / cfg.sac.train_freq
+    return {"levels": levels, "update_s": update_s, "horizon": int(horizon or 200)}
+
+
+# ---------------------------------------------------------------------------------- planning
+def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) -> dict[str, Any]:
+    """Budgets and per-method configs from measured costs (see the module docstring)."""
+    total_s = demo.minutes * 60.0
+    levels = costs["levels"]
+    n_levels = len(levels)
+    t_fine = levels[-1]["step_s"]
+    t_upd = costs["update_s"]
+    horizon = costs["horizon"]
+    n_tasks = len(task_suite(cfg.env.id, cfg.eval.suite))
+    act_s = 0.1 * t_upd  # a forward pass of the actor, roughly
+    episode_fine = horizon * (t_fine + act_s)
+    suite_s = n_tasks * episode_fine
+    periodic_one = len(cfg.train.eval_tasks) * episode_fine
+    n_stages = {"progressive": 2 * n_levels - 1, "sac": 1, "sac-mr": n_levels, "pid": 1}
+    learners = [m for m in demo.methods if m != "pid"]
+    fixed: dict[str, float] = {}
+    for m in demo.methods:
+        f = demo.startup_s
+        if m == "pid":
+            f += cfg.pid.search_evaluations * len(cfg.pid.tuning_goals_deg) * horizon * t_fine
+            f += periodic_one + suite_s
+        else:
+            f += (demo.periodic_evals + n_stages[m]) * periodic_one
+            f += (3 if (m == "progressive" and n_levels > 1) else 1) * suite_s
+        fixed[m] = f
+    lanes = _assign_lanes(demo.methods, fixed, demo.parallel)
+    # each lane: its fixed costs + T_train per learning job in it; the slowest lane sets T_train
+    per_lane = []
+    for lane in lanes:
+        n_learn = sum(1 for m in lane if m != "pid")
+        per_lane.append((sum(fixed[m] for m in lane), n_learn))
+    budget = total_s - demo.report_s
+    candidates = [(budget - f) / n for f, n in per_lane if n > 0]
+    train_s = min(candidates) if candidates else 0.0
+    if learners and train_s < demo.min_train_s:
+        need = (demo.report_s + max(f + n * demo.min_train_s for f, n in per_lane)) / 60.0
+        raise ConfigError(
+            f"demo.minutes: {demo.minutes:g} min leaves {max(train_s, 0):.0f} s of training per "
+            f"method on this machine (finest level {1e3 * t_fine:.1f} ms per control step); "
+            f"give --minutes {math.ceil(need)} or more"
+        )
+    # progressive stage seconds and step estimate (for the periodic-eval spacing)
+    base_s = demo.base_share * train_s
+    filt_s = demo.filter_share * train_s if n_levels > 1 else 0.0
+    resid_s = (train_s - base_s - filt_s * (n_levels - 1)) / max(1, n_levels - 1) if n_levels > 1 else 0.0
+    if n_levels > 1 and resid_s <= 0:
+        raise ConfigError("demo.base_share + demo.filter_share * (levels - 1) must be < 1")
+    level_seconds = [base_s] + [resid_s] * (n_levels - 1) if n_levels > 1 else [train_s]
+    est_steps = base_s / (levels[0]["step_s"] + t_upd)
+    for k in range(1, n_levels):
+        est_steps += (filt_s + resid_s) / (levels[k]["step_s"] + t_upd)
+    eval_every = max(50, int(round(est_steps / demo.periodic_evals, -1)))
+    big = 100_000_000
+    configs: dict[str, ExperimentConfig] = {}
+    for m in demo.methods:
+        data = cfg.model_dump(mode="json")
+        data["method"] = m
+        sch = data["schedule"]
+        sch["wall_budget_s"] = None
+        sch["level_seconds"] = None
+        sch["filter_seconds"] = None
+        sch["sac_seconds"] = None
+        if m == "progressive":
+            sch["level_steps"] = [big] * n_levels
+            sch["filter_steps"] = big if n_levels > 1 else sch["filter_steps"]
+            sch["level_seconds"] = [round(s, 1) for s in level_seconds]
+            sch["filter_seconds"] = round(filt_s, 1) if n_levels > 1 else None
+        elif m == "sac":
+            sch["sac_steps"] = big
+            sch["sac_seconds"] = round(train_s, 1)
+        elif m == "sac-mr":
+            sch["level_steps"] = [big] * n_levels
+            sch["level_seconds"] = [round(train_s / n_levels, 1)] * n_levels
+        data["train"]["eval_every_steps"] = eval_every
+        data["train"]["checkpoint_every_steps"] = eval_every
+        data["devices"]["sim_threads"] = 1
+        data["devices"]["learner_threads"] = 1
+        configs[m] = build_config(data, where=f"demo plan ({m})")
+    return {
+        "minutes": demo.minutes,
+        "train_s_per_method": train_s,
+        "progressive_level_seconds": level_seconds,
+        "progressive_filter_seconds": filt_s,
+        "eval_every_steps": eval_every,
+        "predicted_fixed_s": fixed,
+        "lanes": lanes,
+        "suite_eval_s": suite_s,
+        "costs": costs,
+        "configs": configs,
+    }
+
+
+def _assign_lanes(methods: list[str], fixed: dict[str, float], parallel: int) -> list[list[str]]:
+    """Greedy: learning jobs first (equal training time), then pid, each to the lightest lane."""
+    n = max(1, min(parallel, len(methods)))
+    lanes: list[list[str]] = [[] for _ in range(n)]
+    loads = [0.0] * n
+    for m in [m for m in methods if m != "pid"] + [m for m in methods if m == "pid"]:
+        weight = fixed[m] + (1e9 if m != "pid" else 0.0)  # a learning job weighs its training
+        i = int(np.argmin(loads))
+        lanes[i].append(m)
+        loads[i] += weight
+    return [lane for lane in lanes if lane]
+
+
+# ---------------------------------------------------------------------------------- running
+def _launch(config_path: Path, out_dir: Path, log_path: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "mlprl.cli", "train", str(config_path), "--out", str(out_dir), "--quiet"]
+    log = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 - closed when the job ends
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return lines[-1][-110:] if lines else ""
+
+
+def run_jobs(lanes: list[list[str]], cfg_files: dict[str, Path], root: Path, quiet: bool) -> dict[str, Path]:
+    """Run each lane's jobs in order, lanes concurrently; returns method -> run folder."""
+    queue = [list(lane) for lane in lanes]
+    running: dict[int, tuple[str, subprocess.Popen, Path]] = {}
+    run_dirs: dict[str, Path] = {}
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        _run_lanes(queue, running, run_dirs, cfg_files, root, quiet)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        for _, proc, _ in running.values():  # an interrupted demo stops its jobs (they checkpoint)
+            if proc.poll() is None:
+                proc.terminate()
+        for _, proc, _ in running.values():
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    return run_dirs
+
+
+def _raise_interrupt(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt
+
+
+def _run_lanes(queue, running, run_dirs, cfg_files, root, quiet) -> None:
+    last_status = 0.0
+    while any(queue) or running:
+        for i, lane in enumerate(queue):
+            if i not in running and lane:
+                m = lane.pop(0)
+                out_dir = root / m
+                log = root / f"{m}.log"
+                running[i] = (m, _launch(cfg_files[m], out_dir, log), log)
+                print(f"{time.strftime('%H:%M:%S')} started {m} (lane {i}), log: {log}", flush=True)
+        for i, (m, proc, log) in list(running.items()):
+            rc = proc.poll()
+            if rc is None:
+                continue
+            del running[i]
+            if rc != 0:
+                raise RuntimeError(f"demo job {m} failed (exit {rc}); see {log}:\n{_last_line(log)}")
+            dirs = sorted(p for p in (root / m).iterdir() if p.is_dir())
+            run_dirs[m] = dirs[-1]
+            print(f"{time.strftime('%H:%M:%S')} finished {m}: {dirs[-1]}", flush=True)
+        now = time.monotonic()
+        if running and now - last_status > (30.0 if quiet else 10.0):
+            last_status = now
+            for m, _, log in running.values():
+                print(f"{time.strftime('%H:%M:%S')}   [{m}] {_last_line(log)}", flush=True)
+        time.sleep(0.5)
+
+
+def run_demo(
+    out: str | Path = "reports/demo",
+    runs: str | Path = "runs/demo",
+    minutes: float | None = None,
+    config: str | Path | None = None,
+    overrides: list[str] | None = None,
+    quiet: bool = False,
+) -> Path:
+    """Measure, plan, train (concurrently), evaluate and report; returns ``report.md``."""
+    from mlprl.experiments.machine import machine_info, machine_label
+    from mlprl.experiments.report import write_report
+
+    t_start = time.perf_counter()
+    demo, cfg = load_demo(config, list(overrides or []))
+    if minutes is not None:
+        demo = demo.model_copy(update={"minutes": float(minutes)})
+    print(f"{time.strftime('%H:%M:%S')} measuring costs on {machine_label(machine_info())} ...", flush=True)
+    costs = measure_costs(cfg, demo.probe_steps)
+    for lv in costs["levels"]:
+        print(f"  level {lv['level']} {lv['make_kwargs']}: {1e3 * lv['step_s']:.2f} ms per control step", flush=True)
+    print(f"  SAC update: {1e3 * costs['update_s']:.2f} ms", flush=True)
+    plan = plan_demo(demo, cfg, costs)
+    root = Path(runs) / time.strftime("%Y%m%d-%H%M%S")
+    root.mkdir(parents=True, exist_ok=True)
+    cfg_files = {}
+    for m, c in plan["configs"].items():
+        cfg_files[m] = root / f"{m}.yaml"
+        atomic_write_text(cfg_files[m], dump_config(c))
+    atomic_write_json(root / "plan.json", {k: v for k, v in plan.items() if k != "configs"})
+    print(
+        f"{time.strftime('%H:%M:%S')} plan: {plan['train_s_per_method']:.0f} s of training per "
+        f"learning method, lanes {plan['lanes']}, periodic eval every {plan['eval_every_steps']} steps",
+        flush=True,
+    )
+    run_dirs = run_jobs(plan["lanes"], cfg_files, root, quiet)
+    lv = costs["levels"]
+    notes = [
+        f"Demo (`mlprl demo`, {demo.minutes:g} min target): equal training wall-time budget of "
+        f"{plan['train_s_per_method']:.0f} s per learning method; progressive = "
+        + ", ".join(f"{s:.0f} s" for s in plan["progressive_level_seconds"][:1])
+        + " at the coarsest level"
+        + (f", {plan['progressive_filter_seconds']:.0f} s per filter stage, "
+           f"{plan['progressive_level_seconds'][-1]:.0f} s per residual stage" if len(lv) > 1 else ""),
+        f"Jobs ran as {len(plan['lanes'])} concurrent process(es) with one thread each: lanes "
+        + "; ".join(" then ".join(lane) for lane in plan["lanes"]),
+        "Measured before training: "
+        + ", ".join(f"L{x['level']} {1e3 * x['step_s']:.1f} ms/control step" for x in lv)
+        + f"; SAC update {1e3 * costs['update_s']:.1f} ms (batch {cfg.sac.batch_size}, "
+        f"hidden {cfg.sac.hidden_sizes})",
+    ]
+    order = [m for m in demo.methods if m in run_dirs]
+    report = write_report(
+        [run_dirs[m] for m in order], out, snapshot_task=demo.snapshot_task,
+        title="mlprl demo: progressive SAC vs SAC vs PID", notes=notes,
+    )
+    print(f"{time.strftime('%H:%M:%S')} demo done in {(time.perf_counter() - t_start) / 60:.1f} min", flush=True)
+    return report

@@ -1,0 +1,616 @@
+"""Training runs end to end: run folder, method, logging, checkpoints, periodic and final evaluation.
+
+``TrainingRun.create(config, out_root)`` starts a fresh run in
+``<out_root>/<env>__<method>__<seed>__<time>/``; ``TrainingRun.resume(run_dir)`` continues one from
+its newest complete checkpoint. :meth:`TrainingRun.run` trains until the budgets are spent (or a
+SIGINT/SIGTERM asks it to stop, which writes a checkpoint first), then writes the final
+checkpoint, the final evaluation on the task suite and ``run.json``.
+
+Clocks and counters. ``train_wall_s`` is the wall time spent inside ``method.train`` minus the time
+of checkpoints and periodic evaluations (the same exclusion the method applies to its wall
+budgets); it is saved with every checkpoint so that a resumed run's curves continue. Lattice updates
+are the method's ``lattice_updates_total`` (training environments only; evaluation episodes are
+not counted). The per-level split of simulation time and lattice updates is kept by a
+:class:`~mlprl.experiments.costs.CostMeter` around the training envs.
+
+Periodic evaluation (Fig. 4 curves): every ``train.eval_every_steps`` control steps and at every
+stage end, the deterministic policy runs the ``train.eval_tasks`` subset of the suite at the finest
+level (or the level being trained, ``train.eval_level: current``); each result is one row group
+``eval/*`` in ``metrics.csv`` at the current step, training wall time and lattice updates.
+
+A killed run (even SIGKILL) loses at most the steps since its last checkpoint: on resume the
+metrics after the checkpoint's step are dropped from ``metrics.csv`` and TensorBoard (purge_step)
+and redone.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mlprl.experiments.config import ConfigError, ExperimentConfig, dump_config, load_config
+from mlprl.experiments.costs import CostMeter, MeteredEnv
+from mlprl.experiments.envs import (
+    LadderPlan,
+    family_of,
+    make_env,
+    plan_ladder,
+    resolve_level,
+    task_suite,
+)
+from mlprl.experiments.evaluate import evaluate_policy
+from mlprl.experiments.machine import machine_info
+from mlprl.experiments.methodcfg import method_config
+from mlprl.experiments.progress import ProgressView
+from mlprl.experiments.runfolder import (
+    CheckpointStore,
+    MetricsLog,
+    atomic_write_json,
+    atomic_write_text,
+    create_run_dir,
+    read_json,
+    run_name,
+)
+
+EVAL_KEYS = ("avg_reward_per_step", "success_ratio", "pre_exits", "stable_duration")
+"""Summary entries logged as ``eval/<key>`` by the periodic evaluation."""
+
+
+def apply_devices(config: ExperimentConfig) -> None:
+    """Thread counts of the learner (torch) and the simulation (numba); check the devices exist."""
+    import torch
+
+    d = config.devices
+    torch.set_num_threads(d.learner_threads)
+    if d.learner_device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("config field 'devices.learner_device': cuda requested but torch sees no GPU")
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return
+    limit = int(numba.config.NUMBA_NUM_THREADS)
+    if d.sim_threads > limit:
+        raise ConfigError(
+            f"config field 'devices.sim_threads': at most {limit} on this machine "
+            f"(numba's NUMBA_NUM_THREADS), got {d.sim_threads}"
+        )
+    numba.set_num_threads(d.sim_threads)
+
+
+def deterministic_policy(method: Any):
+    """``obs -> method.act(obs, deterministic=True)``."""
+    return lambda obs: method.act(obs, deterministic=True)
+
+
+def level_label(plan: LadderPlan, index: int) -> str:
+    """Human label of a level used: ``L2 (ladder cpu, level 2)``."""
+    return f"L{index} ({plan.ladder}[{plan.ladder_levels[index]}])"
+
+
+class TrainingRun:
+    """One run folder and the method training in it (see the module docstring)."""
+
+    def __init__(self, run_dir: Path, config: ExperimentConfig, quiet: bool = False) -> None:
+        self.run_dir = Path(run_dir)
+        self.config = config
+        self.quiet = quiet
+        self.plan = plan_ladder(config.env, config.devices.sim_device)
+        self.family = self.plan.family
+        self.n_levels = len(self.plan.make_kwargs)
+        self.tasks = task_suite(config.env.id, config.eval.suite)
+        for i in config.train.eval_tasks:
+            if i >= len(self.tasks):
+                raise ConfigError(
+                    f"config field 'train.eval_tasks': suite {config.eval.suite!r} has tasks "
+                    f"0..{len(self.tasks) - 1}, got {i}"
+                )
+        try:
+            self.eval_level = resolve_level(config.eval.level, self.n_levels, "eval.level")
+        except ValueError as exc:
+            raise ConfigError(f"config field 'eval.level': {exc}") from None
+        self.meter = CostMeter(self.n_levels)
+        self.store = CheckpointStore(self.run_dir / "checkpoints", config.train.keep_checkpoints)
+        self.method: Any = None
+        # runner state (saved with each checkpoint)
+        self.episodes = 0
+        self.recent_returns: deque[float] = deque(maxlen=10)
+        self.n_evals = 0
+        self.resumed_from: dict[str, Any] | None = None
+        self._resumes: list[dict[str, Any]] | None = None
+        # live state
+        self._stop = False
+        self._stage = (0, "base", 0)
+        self._metric_sums: dict[str, float] = {}
+        self._metric_counts: dict[str, int] = {}
+        self._eval_envs: dict[int, Any] = {}
+        self._log: MetricsLog | None = None
+        self._tb: Any = None
+        self._view: ProgressView | None = None
+        self._last_log_step = 0
+        self._steps_at_seg = 0
+        self._wall_at_seg = 0.0
+        self._last_eval_step = -1
+        self._total, self._by_time = 1.0, False
+
+    # ------------------------------------------------------------------ construction
+    def _factories(self) -> list:
+        def factory(i: int):
+            def make():
+                return MeteredEnv(make_env(self.plan, i, self.config.env), self.meter, i)
+
+            return make
+
+        return [factory(i) for i in range(self.n_levels)]
+
+    def _method_config(self):
+        from mlprl.rl.api import make_method
+
+        factories = self._factories()
+
+        def plan_of(mcfg):
+            probe = make_method(self.config.method, factories, mcfg)
+            try:
+                return probe.stage_plan
+            finally:
+                probe.close()
+
+        return method_config(self.config, self.n_levels, plan_of)
+
+    @classmethod
+    def create(
+        cls, config: ExperimentConfig, out_root: str | Path = "runs", quiet: bool = False
+    ) -> TrainingRun:
+        """Make a fresh run folder (config and metadata written) and its method."""
+        from mlprl.rl.api import make_method
+
+        family = family_of(config.env.id)
+        plan_ladder(config.env, config.devices.sim_device)  # validate before creating folders
+        task_suite(config.env.id, config.eval.suite)
+        apply_devices(config)
+        name = run_name(family.name, config.method, config.seed)
+        run_dir = create_run_dir(out_root, name)
+        try:
+            run = cls(run_dir, config, quiet)
+            mcfg = run._method_config()
+            run.method = make_method(config.method, run._factories(), mcfg)
+        except BaseException:
+            import shutil
+
+            shutil.rmtree(run_dir, ignore_errors=True)
+            raise
+        atomic_write_text(run_dir / "config.yaml", dump_config(config))
+        run._write_run_json("created")
+        return run
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, quiet: bool = False) -> TrainingRun:
+        """Reopen a run folder and load its newest complete checkpoint."""
+        from mlprl.rl.api import load_method
+
+        run_dir = Path(run_dir)
+        if not (run_dir / "config.yaml").is_file():
+            raise ValueError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+        config = load_config(run_dir / "config.yaml")
+        apply_devices(config)
+        run = cls(run_dir, config, quiet)
+        run.store.clean_partial()
+        info = run.store.latest()
+        if info is None:
+            raise ValueError(
+                f"{str(run_dir)!r} has no complete checkpoint to resume from; start a new run"
+            )
+        state = run.store.runner_state(info)
+        run.method = load_method(info.path / "method", run._factories())
+        run.meter.load_state_dict(state["meter"])
+        run.episodes = int(state["episodes"])
+        run.recent_returns.extend(state["recent_returns"])
+        run.n_evals = int(state["n_evals"])
+        run._stage = tuple(state["stage"])  # type: ignore[assignment]
+        dropped = MetricsLog.truncate_after(run_dir / "metrics.csv", info.step)
+        run.resumed_from = {
+            "checkpoint": info.path.name,
+            "step": info.step,
+            "global_step_loaded": int(run.method.global_step),
+            "buffer_size": _buffer_size(run.method),
+            "metric_rows_dropped": dropped,
+        }
+        history = read_json(run_dir / "run.json").get("resumes", []) if (run_dir / "run.json").is_file() else []
+        run._resumes = [*history, dict(run.resumed_from, at=time.time())]
+        return run
+
+    # ------------------------------------------------------------------ clocks
+    def train_wall_s(self) -> float:
+        """Training wall seconds: the sum of the method's per-stage wall times (hooks and
+        callbacks excluded, as for the wall budgets); restored with the method on resume."""
+        if self.method is None:
+            return 0.0
+        return float(sum(float(r.get("wall_s") or 0.0) for r in self.method.stage_timeline))
+
+    # ------------------------------------------------------------------ logging
+    def _scalars(self, scalars: dict[str, float], step: int | None = None) -> None:
+        step = self.method.global_step if step is None else step
+        wall = self.train_wall_s()
+        lattice = int(self.method.lattice_updates_total)
+        stage, _kind, level = self._stage
+        clean = {k: float(v) for k, v in scalars.items() if v is not None and math.isfinite(float(v))}
+        if self._log is not None:
+            self._log.log(step, wall, lattice, stage, level, clean)
+        if self._tb is not None:
+            for k, v in clean.items():
+                self._tb.add_scalar(k, v, step)
+
+    def _callback(self, event: Any) -> bool:
+        etype = event.type
+        if etype == "step":
+            self._stage = (event.stage, event.kind, event.level)
+            for k, v in event.metrics.items():
+                self._metric_sums[k] = self._metric_sums.get(k, 0.0) + float(v)
+                self._metric_counts[k] = self._metric_counts.get(k, 0) + 1
+            step = event.global_step
+            if step - self._last_log_step >= self.config.train.log_every_steps:
+                wall = self.train_wall_s()
+                seg_wall = max(wall - self._wall_at_seg, 1e-9)
+                scalars = {k: self._metric_sums[k] / self._metric_counts[k] for k in self._metric_sums}
+                scalars["charts/sps"] = (step - self._steps_at_seg) / seg_wall
+                scalars["charts/train_wall_s"] = wall
+                scalars["charts/lattice_updates"] = float(self.method.lattice_updates_total)
+                self._scalars(scalars, step)
+                self._metric_sums.clear()
+                self._metric_counts.clear()
+                self._last_log_step = step
+            self._update_view()
+        elif etype == "episode":
+            self.episodes += 1
+            self.recent_returns.append(float(event.episode_return))
+            self._scalars(
+                {
+                    "charts/episode_return": event.episode_return,
+                    "charts/episode_length": event.episode_length,
+                    "charts/episode_terminated": float(event.terminated),
+                },
+                event.global_step,
+            )
+        elif etype in ("stage_start", "stage_end"):
+            self._stage = (event.stage, event.kind, event.level)
+            key = "stage/start" if etype == "stage_start" else "stage/end"
+            self._scalars({key: float(event.stage)}, event.global_step)
+            what = "starts" if etype == "stage_start" else f"ends ({event.reason or 'budget'})"
+            self._say(
+                f"stage {event.stage} {event.kind} at {level_label(self.plan, event.level)} {what}"
+                f" at step {event.global_step}, {self.train_wall_s():.1f} s"
+            )
+        return not self._stop
+
+    def _say(self, message: str) -> None:
+        if self._view is not None:
+            self._view.log(message)
+
+    def _update_view(self) -> None:
+        if self._view is None:
+            return
+        stage, kind, level = self._stage
+        done = self.train_wall_s() if self._by_time else float(self.method.global_step)
+        self._view.update(
+            done,
+            {
+                "stage": stage,
+                "kind": kind,
+                "level": level,
+                "step": self.method.global_step,
+                "episodes": self.episodes,
+                "recent_return": float(np.mean(self.recent_returns)) if self.recent_returns else None,
+            },
+        )
+
+    # ------------------------------------------------------------------ hook: eval + checkpoint
+    def _hook(self, method: Any, reason: str) -> None:
+        step = int(method.global_step)
+        tr = self.config.train
+        # during a PID gain search the policy does not exist yet: evaluate at its end only
+        periodic_ok = self._stage[1] != "search"
+        due = reason == "stage_end" or (
+            periodic_ok and tr.eval_every_steps and step % tr.eval_every_steps == 0
+        )
+        if due and step != self._last_eval_step:  # the policy has not changed since that one
+            self.periodic_eval()
+        if reason == "stage_end" or step % tr.checkpoint_every_steps == 0:
+            self.checkpoint(reason)
+
+    def _eval_env(self, level: int):
+        if level not in self._eval_envs:
+            self._eval_envs[level] = make_env(self.plan, level, self.config.env)
+        return self._eval_envs[level]
+
+    def periodic_eval(self) -> dict[str, Any]:
+        """Evaluate the deterministic policy on the ``train.eval_tasks`` subset (logged as eval/*)."""
+        tr = self.config.train
+        level = self.n_levels - 1 if tr.eval_level == "finest" else int(self._stage[2])
+        result = evaluate_policy(
+            self._eval_env(level),
+            deterministic_policy(self.method),
+            self.tasks,
+            self.config.eval,
+            self.family.kind,
+            seed=self.config.eval.seed,
+            task_indices=tr.eval_tasks,
+        )
+        summary = result["summary"]
+        scalars = {f"eval/{k}": summary[k] for k in EVAL_KEYS if summary.get(k) is not None}
+        scalars["eval/level"] = float(level)
+        self._scalars(scalars)
+        self.n_evals += 1
+        self._last_eval_step = int(self.method.global_step)
+        self._say(
+            f"eval at step {self.method.global_step}: reward/step {summary['avg_reward_per_step']:.3f},"
+            f" success {summary['success_ratio']:.2f} ({len(tr.eval_tasks)} tasks, L{level})"
+        )
+        return result
+
+    def _runner_state(self) -> dict[str, Any]:
+        return {
+            "train_wall_s": self.train_wall_s(),
+            "lattice_updates": int(self.method.lattice_updates_total),
+            "meter": self.meter.state_dict(),
+            "episodes": self.episodes,
+            "recent_returns": list(self.recent_returns),
+            "n_evals": self.n_evals,
+            "stage": list(self._stage),
+            "global_step": int(self.method.global_step),
+            "buffer_size": _buffer_size(self.method),
+        }
+
+    def checkpoint(self, reason: str) -> Path:
+        """Write an atomic checkpoint (method + runner state) and the stage timeline."""
+        state = self._runner_state()
+        info = self.store.save(
+            int(self.method.global_step), reason, lambda tmp: self.method.save(tmp / "method"), state
+        )
+        atomic_write_json(self.run_dir / "stage_timeline.json", self.timeline())
+        if self._tb is not None:
+            self._tb.flush()
+        return info.path
+
+    def timeline(self) -> list[dict[str, Any]]:
+        """The method's stage timeline with the level labels of this run."""
+        out = []
+        for row in self.method.stage_timeline:
+            row = dict(row)
+            lvl = int(row.get("level", 0))
+            row["level_label"] = level_label(self.plan, lvl)
+            row["make_kwargs"] = {k: v for k, v in self.plan.make_kwargs[lvl].items()}
+            out.append(row)
+        return out
+
+    # ------------------------------------------------------------------ run
+    def _plan_totals(self) -> tuple[float, bool]:
+        plan = self.method.stage_plan
+        walls = [s.wall_s for s in plan]
+        if all(w is not None for w in walls) and walls:
+            return float(sum(walls)), True
+        if self.method.config.wall_budget_s is not None:
+            return float(self.method.config.wall_budget_s), True
+        return float(sum(s.steps for s in plan)), False
+
+    def run(self, final_eval: bool = True) -> dict[str, Any]:
+        """Train to the end (or to a stop signal); returns the run summary (``run.json``)."""
+        from torch.utils.tensorboard import SummaryWriter
+
+        resume_step = int(self.method.global_step)
+        self._log = MetricsLog(self.run_dir / "metrics.csv")
+        self._tb = SummaryWriter(
+            log_dir=str(self.run_dir / "tb"), purge_step=resume_step + 1 if resume_step else None
+        )
+        self._total, self._by_time = self._plan_totals()
+        self._last_log_step = resume_step
+        self._steps_at_seg = resume_step
+        self._wall_at_seg = self.train_wall_s()
+        title = f"{self.config.method} on {self.config.env.id} [{self.plan.ladder}]"
+        self._view = ProgressView(self.quiet, self._total, self._by_time, title)
+        if self.resumed_from is not None:
+            self._say(
+                f"resumed from {self.resumed_from['checkpoint']} (step {self.resumed_from['step']}, "
+                f"{self.train_wall_s():.1f} s trained)"
+            )
+        tr = self.config.train
+        every = math.gcd(tr.checkpoint_every_steps, tr.eval_every_steps) if tr.eval_every_steps else tr.checkpoint_every_steps
+        self.method.set_checkpoint_hook(every, self._hook)
+        self._write_run_json("running")
+        old_handlers = _install_stop_handlers(self)
+        status = "finished"
+        try:
+            if not self.method.finished:
+                self.method.train(self._callback)
+            if self._stop and not self.method.finished:
+                status = "interrupted"
+                self.checkpoint("periodic")
+                self._say(f"stopped at step {self.method.global_step}; resume with: mlprl train --resume {self.run_dir}")
+            else:
+                self.checkpoint("final")
+                if final_eval:
+                    self._view.log(f"final evaluation on {len(self.tasks)} tasks at L{self.eval_level} ...")
+                    write_final_eval(self, self.eval_level)
+        finally:
+            _restore_handlers(old_handlers)
+            self._view.close()
+            self._log.close()
+            self._tb.close()
+            for env in self._eval_envs.values():
+                env.close()
+            self._eval_envs.clear()
+            self.method.close()
+        return self._write_run_json(status)
+
+    def _write_run_json(self, status: str) -> dict[str, Any]:
+        path = self.run_dir / "run.json"
+        old = read_json(path) if path.is_file() else {}
+        info = {
+            "name": self.run_dir.name,
+            "status": status,
+            "env_id": self.config.env.id,
+            "env_family": self.family.name,
+            "ladder": self.plan.ladder,
+            "ladder_levels": list(self.plan.ladder_levels),
+            "level_kwargs": [dict(k) for k in self.plan.make_kwargs],
+            "method": self.config.method,
+            "seed": self.config.seed,
+            "created": old.get("created", time.time()),
+            "updated": time.time(),
+            "machine": old.get("machine", machine_info()),
+            "global_step": int(self.method.global_step) if self.method is not None else 0,
+            "train_wall_s": self.train_wall_s(),
+            "lattice_updates": int(self.method.lattice_updates_total) if self.method is not None else 0,
+            "episodes": self.episodes,
+            "cost_by_level": self.cost_split(),
+            "stage_timeline": self.timeline() if self.method is not None else [],
+            "resumes": self._resumes if self._resumes is not None else old.get("resumes", []),
+        }
+        atomic_write_json(path, info)
+        return info
+
+    def cost_split(self) -> list[dict[str, Any]]:
+        """Per level: control steps, simulation seconds, training wall seconds, lattice updates."""
+        wall_by_level = [0.0] * self.n_levels
+        if self.method is not None:
+            for row in self.method.stage_timeline:
+                lvl = int(row.get("level", 0))
+                if 0 <= lvl < self.n_levels:
+                    wall_by_level[lvl] += float(row.get("wall_s") or 0.0)
+        out = []
+        for i, c in enumerate(self.meter.levels):
+            out.append(
+                {
+                    "level": i,
+                    "label": level_label(self.plan, i),
+                    "steps": c.steps,
+                    "sim_s": c.sim_s,
+                    "stage_wall_s": wall_by_level[i],
+                    "other_s": max(wall_by_level[i] - c.sim_s, 0.0),
+                    "lattice_updates": c.lattice_updates,
+                    "sim_ms_per_step": 1e3 * c.sim_s / c.steps if c.steps else None,
+                }
+            )
+        return out
+
+
+def _buffer_size(method: Any) -> int | None:
+    for attr in ("buffer", "replay_buffer", "_buffer"):
+        buf = getattr(method, attr, None)
+        if buf is not None and hasattr(buf, "size"):
+            size = buf.size
+            return int(size() if callable(size) else size)
+    return None
+
+
+def _install_stop_handlers(run: TrainingRun) -> dict:
+    def handler(signum, frame):  # noqa: ARG001
+        if run._stop:
+            raise KeyboardInterrupt
+        run._stop = True
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread
+            pass
+    return old
+
+
+def _restore_handlers(old: dict) -> None:
+    for sig, h in old.items():
+        signal.signal(sig, h)
+
+
+# ---------------------------------------------------------------------------------- evaluation
+def evaluate_method(
+    method: Any,
+    run: TrainingRun,
+    level: int,
+    suite: str | None = None,
+    variants: bool = True,
+) -> dict[str, Any]:
+    """Evaluate the final policy (and, for progressive runs, each ablation step) on a suite."""
+    tasks = run.tasks if suite is None else task_suite(run.config.env.id, suite)
+    env = make_env(run.plan, level, run.config.env)
+    policies: dict[str, Any] = {}
+    try:
+        found = method.policy_variants() if variants else {}
+        for name, policy in found.items():
+            if name == "final":
+                continue
+            policies[name] = evaluate_policy(
+                env, policy, tasks, run.config.eval, run.family.kind, seed=run.config.eval.seed
+            )
+        if "step3" in policies:
+            policies["final"] = policies["step3"]
+        else:
+            policies["final"] = evaluate_policy(
+                env, deterministic_policy(method), tasks, run.config.eval, run.family.kind,
+                seed=run.config.eval.seed,
+            )
+    finally:
+        env.close()
+    return {
+        "suite": suite or run.config.eval.suite,
+        "level": level,
+        "level_label": level_label(run.plan, level),
+        "level_kwargs": dict(run.plan.make_kwargs[level]),
+        "global_step": int(method.global_step),
+        "machine": machine_info(),
+        "created": time.time(),
+        "policies": policies,
+    }
+
+
+def eval_file_name(checkpoint: str, level: int, suite: str) -> str:
+    return f"{checkpoint}__L{level}__{suite}.json"
+
+
+def write_final_eval(run: TrainingRun, level: int) -> Path:
+    """Final evaluation of a finished run, written to ``eval/`` (also as ``final.json``)."""
+    info = run.store.latest()
+    result = evaluate_method(run.method, run, level)
+    result["checkpoint"] = info.path.name if info is not None else None
+    out = run.run_dir / "eval" / eval_file_name(result["checkpoint"] or "none", level, result["suite"])
+    atomic_write_json(out, result)
+    if level == run.n_levels - 1 and result["suite"] == run.config.eval.suite:
+        atomic_write_json(run.run_dir / "eval" / "final.json", result)
+    return out
+
+
+def evaluate_run_dir(
+    run_dir: str | Path,
+    checkpoint: str | None = None,
+    level: str | int = "finest",
+    suite: str | None = None,
+    variants: bool = True,
+) -> tuple[dict[str, Any], Path]:
+    """``mlprl eval``: load a checkpoint of a run, evaluate it, write ``eval/<ckpt>__L<k>__<suite>.json``."""
+    from mlprl.rl.api import load_method
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.yaml").is_file():
+        raise ValueError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+    config = load_config(run_dir / "config.yaml")
+    apply_devices(config)
+    run = TrainingRun(run_dir, config, quiet=True)
+    info = run.store.resolve(checkpoint)
+    method = load_method(info.path / "method", run._factories())
+    idx = resolve_level(level, run.n_levels, "--level")
+    try:
+        result = evaluate_method(method, run, idx, suite, variants)
+    finally:
+        method.close()
+    result["checkpoint"] = info.path.name
+    out = run_dir / "eval" / eval_file_name(info.path.name, idx, result["suite"])
+    atomic_write_json(out, result)
+    latest = run.store.latest()
+    if idx == run.n_levels - 1 and result["suite"] == config.eval.suite and latest is not None and latest.path == info.path:
+        atomic_write_json(run_dir / "eval" / "final.json", result)
+    return result, out

@@ -1,0 +1,344 @@
+"""Generator of the unrolled per-cell collision functions and the fused row kernels.
+
+The per-cell math (moments, equilibrium, collision, Guo forcing) of every lattice x collision pair
+is emitted once, fully unrolled with the lattice's velocities and weights, as a scalar
+``numba.njit(inline="always")`` function ``cell_<lattice>_<model>[_f]`` that takes the q
+incoming populations (and the force) and returns the q post-collision populations. Both targets
+call these same functions: the CPU row kernels ``step_<lattice>_<model>`` (emitted here, inner
+loop over the contiguous axis, which LLVM vectorises) and the CUDA kernels of
+:mod:`mlprl.lbm.kernels_cuda` (one thread per node). This is the sharing scheme of the CPU and
+GPU back ends.
+
+The output is the committed module :mod:`mlprl.lbm.kernels_generated`; regenerate it with
+``python -m mlprl.lbm.codegen`` after changing this file (a test checks that it is current).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .lattice import LATTICE_NAMES, get_lattice
+
+MODELS = ("bgk", "trt", "rbgk_smagorinsky")
+_AX = "xyz"
+# constants tuple passed to every cell function, in this order
+CONSTS = ("one", "k3", "k45", "k15", "k9", "half", "cs2", "two", "omega", "omega_m", "tau0",
+          "smag", "d3", "wc0", "wc1", "wc2", "wc3")
+
+
+def _lin(coeffs, names) -> str:
+    """'a - b + c' from integer coefficients in {-1, 0, 1} (no float literals: dtype stays)."""
+    out = ""
+    for k, n in zip(coeffs, names, strict=True):
+        if k == 0:
+            continue
+        if k not in (-1, 1):
+            raise ValueError("coefficients must be -1, 0 or 1")
+        if not out:
+            out = n if k == 1 else f"-{n}"
+        else:
+            out += f" + {n}" if k == 1 else f" - {n}"
+    return out or "zero"
+
+
+def _axes(lat) -> list[int]:
+    """Axes of the solver's 3-D view that carry velocity components (2-D: x and z)."""
+    return [0, 2] if lat.d == 2 else [0, 1, 2]
+
+
+def _weight_class(lat) -> list[int]:
+    norms = (lat.c * lat.c).sum(axis=1)
+    return [int(n) for n in norms]
+
+
+def cell_source(name: str, model: str, force: bool) -> str:
+    """Source of one unrolled per-cell collision function."""
+    lat = get_lattice(name)
+    c = lat.c3
+    q = lat.q
+    ax = _axes(lat)
+    wcls = _weight_class(lat)
+    fn = f"cell_{name.lower()}_{model}" + ("_f" if force else "")
+    fs = [f"f{i}" for i in range(q)]
+    args = ", ".join(fs) + (", fx, fy, fz" if force else "") + ", k"
+    L = ["@njit(inline=\"always\", **_CELL_OPTS)", f"def {fn}({args}):"]
+    L.append("    " + ", ".join(CONSTS) + " = k")
+    L.append("    zero = one - one")
+    L.append("    rho = " + " + ".join(fs))
+    for a in ax:
+        L.append(f"    m{_AX[a]} = " + _lin(c[:, a], fs))
+    L.append("    inv = one / rho")
+    for a in ax:
+        if force:
+            L.append(f"    u{_AX[a]} = (m{_AX[a]} + half * f{_AX[a]}) * inv")
+        else:
+            L.append(f"    u{_AX[a]} = m{_AX[a]} * inv")
+    L.append("    usq = " + " + ".join(f"u{_AX[a]} * u{_AX[a]}" for a in ax))
+    if force:
+        L.append("    uf = " + " + ".join(f"u{_AX[a]} * f{_AX[a]}" for a in ax))
+    us = [f"u{_AX[a]}" for a in ax]
+    fcomp = [f"f{_AX[a]}" for a in ax]
+    for i in range(q):
+        L.append(f"    cu{i} = " + _lin([c[i, a] for a in ax], us))
+        if force:
+            L.append(f"    cf{i} = " + _lin([c[i, a] for a in ax], fcomp))
+    if model == "bgk":
+        L.append("    base = one - k15 * usq")
+        if force:
+            L.append("    pref = one - half * omega")
+        for i in range(q):
+            w = f"wc{wcls[i]}"
+            L.append(f"    e{i} = {w} * rho * (base + k3 * cu{i} + k45 * cu{i} * cu{i})")
+            expr = f"f{i} + omega * (e{i} - f{i})"
+            if force:
+                expr += f" + pref * {w} * (k3 * (cf{i} - uf) + k9 * cu{i} * cf{i})"
+            L.append(f"    o{i} = {expr}")
+    elif model == "trt":
+        L.append("    base = one - k15 * usq")
+        if force:
+            L.append("    pp = one - half * omega")
+            L.append("    pm = one - half * omega_m")
+        done = set()
+        for i in range(q):
+            if i in done:
+                continue
+            j = int(lat.opp[i])
+            done.update((i, j))
+            w = f"wc{wcls[i]}"
+            L.append(f"    ep = {w} * rho * (base + k45 * cu{i} * cu{i})")
+            if i == j:
+                expr = f"f{i} - omega * (f{i} - ep)"
+                if force:
+                    expr += f" - pp * {w} * k3 * uf"
+                L.append(f"    o{i} = {expr}")
+                continue
+            L.append(f"    em = {w} * rho * k3 * cu{i}")
+            L.append(f"    sp = omega * (half * (f{i} + f{j}) - ep)")
+            L.append(f"    sm = omega_m * (half * (f{i} - f{j}) - em)")
+            if force:
+                L.append(f"    gs = {w} * pp * (k9 * cu{i} * cf{i} - k3 * uf)")
+                L.append(f"    ga = {w} * pm * k3 * cf{i}")
+                L.append(f"    o{i} = f{i} - sp - sm + gs + ga")
+                L.append(f"    o{j} = f{j} - sp + sm + gs - ga")
+            else:
+                L.append(f"    o{i} = f{i} - sp - sm")
+                L.append(f"    o{j} = f{j} - sp + sm")
+    elif model == "rbgk_smagorinsky":
+        pairs = [(a, b) for ia, a in enumerate(ax) for b in ax[ia:]]
+        for a, b in pairs:
+            coeffs = [int(c[i, a] * c[i, b]) for i in range(q)]
+            eq = f"rho * (u{_AX[a]} * u{_AX[b]}" + (" + cs2)" if a == b else ")")
+            L.append(f"    p{_AX[a]}{_AX[b]} = " + _lin(coeffs, fs) + f" - {eq}")
+        norm = " + ".join(
+            (f"p{_AX[a]}{_AX[b]} * p{_AX[a]}{_AX[b]}" if a == b
+             else f"two * p{_AX[a]}{_AX[b]} * p{_AX[a]}{_AX[b]}") for a, b in pairs)
+        L.append(f"    pnorm = math.sqrt({norm})")
+        L.append("    om = one / (half * (tau0 + math.sqrt(tau0 * tau0 + smag * pnorm * inv)))")
+        L.append("    keep = one - om")
+        L.append("    base = one - k15 * usq")
+        L.append("    ptr = " + " + ".join(f"p{_AX[a]}{_AX[a]}" for a in ax))
+        if force:
+            L.append("    ps = one - half * om")
+        for i in range(q):
+            w = f"wc{wcls[i]}"
+            terms = []
+            for a, b in pairs:
+                p = f"p{_AX[a]}{_AX[b]}"
+                if a == b:
+                    if c[i, a] != 0:
+                        terms.append(f"+ {p}")
+                else:
+                    s = int(c[i, a] * c[i, b])
+                    if s != 0:
+                        terms.append(("+ " if s > 0 else "- ") + f"two * {p}")
+            qpi = " ".join(terms) if terms else ""
+            qpi = (qpi[2:] if qpi.startswith("+ ") else ("-" + qpi[2:] if qpi else "zero"))
+            L.append(f"    e{i} = {w} * rho * (base + k3 * cu{i} + k45 * cu{i} * cu{i})")
+            expr = f"e{i} + keep * {w} * k45 * ({qpi} - cs2 * ptr)"
+            if force:
+                expr += f" + {w} * (ps * (k9 * cu{i} * cf{i} - k3 * uf) + half * k3 * cf{i})"
+            L.append(f"    o{i} = {expr}")
+    else:
+        raise ValueError(f"model must be one of {list(MODELS)}, got {model!r}")
+    L.append("    return (" + ", ".join(f"o{i}" for i in range(q)) + ",)")
+    return "\n".join(L) + "\n"
+
+
+def _src_index(cval: int, here: str, minus: str, plus: str) -> str:
+    """Index of the pull source along an axis: ``x - c``."""
+    return {0: here, 1: minus, -1: plus}[int(cval)]
+
+
+def kernel_source(name: str, model: str) -> str:
+    """Source of the fused CPU row kernel of one lattice x collision pair."""
+    lat = get_lattice(name)
+    c = lat.c3
+    q = lat.q
+    tag = f"{name.lower()}_{model}"
+    cls = _weight_class(lat)
+    wfirst = [cls.index(k) if k in cls else 0 for k in range(4)]
+    L = ["@njit(parallel=True, **_OPTS)",
+         f"def step_{tag}(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,",
+         "        force, has_force, ci, cf, w, opp, prm, nchunks):",
+         f'    """Fused pull stream-collide step, {name} {model} (generated)."""',
+         "    nb = fo.shape[0]",
+         "    nx = fo.shape[2]",
+         "    ny = fo.shape[3]",
+         "    nz = fo.shape[4]",
+         "    px = face_kind[0] == PERIODIC",
+         "    py = face_kind[2] == PERIODIC",
+         "    pz = face_kind[4] == PERIODIC",
+         "    k = (prm[P_ONE], prm[P_K3], prm[P_K45], prm[P_K15], prm[P_K9], prm[P_HALF], prm[P_CS2],",
+         "         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],",
+         f"         w[{wfirst[0]}], w[{wfirst[1]}], w[{wfirst[2]}], w[{wfirst[3]}])",
+         "    zero = prm[P_ZERO]",
+         "    nrows = nb * nx * ny",
+         "    for ch in prange(nchunks):",
+         f"        tmp = np.empty(({q}, 1), dtype=fo.dtype)",
+         "        r0 = ch * nrows // nchunks",
+         "        r1 = (ch + 1) * nrows // nchunks",
+         "        for r in range(r0, r1):",
+         "            b = r // (nx * ny)",
+         "            x = (r // ny) % nx",
+         "            y = r % ny",
+         "            xm = x - 1",
+         "            if xm < 0:",
+         "                xm = nx - 1 if px else 0",
+         "            xp = x + 1",
+         "            if xp >= nx:",
+         "                xp = 0 if px else nx - 1",
+         "            ym = y - 1",
+         "            if ym < 0:",
+         "                ym = ny - 1 if py else 0",
+         "            yp = y + 1",
+         "            if yp >= ny:",
+         "                yp = 0 if py else ny - 1"]
+    for i in range(q):
+        xi = _src_index(c[i, 0], "x", "xm", "xp")
+        yi = _src_index(c[i, 1], "y", "ym", "yp")
+        L.append(f"            s{i} = fo[b, {i}, {xi}, {yi}]")
+        L.append(f"            d{i} = fn[b, {i}, x, y]")
+    L += ["            fb = b if has_force else 0",
+          "            fxr = x if has_force else 0",
+          "            fyr = y if has_force else 0",
+          "            g0 = force[fb, 0, fxr, fyr]",
+          "            g1 = force[fb, 1, fxr, fyr]",
+          "            g2 = force[fb, 2, fxr, fyr]"]
+
+    def loads(zm: str, zp: str) -> str:
+        return ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', zm, zp)}]" for i in range(q))
+
+    store = "\n".join(f"                d{i}[z] = o[{i}]" for i in range(q))
+    cell = f"cell_{tag}"
+    L += ["            if has_force:",
+          "                for z in range(1, nz - 1):",
+          f"                    o = {cell}_f({loads('z - 1', 'z + 1')}, g0[z], g1[z], g2[z], k)",
+          store.replace("                d", "                    d"),
+          "            else:",
+          "                for z in range(1, nz - 1):",
+          f"                    o = {cell}({loads('z - 1', 'z + 1')}, k)",
+          store.replace("                d", "                    d"),
+          "            for e in range(2 if nz > 1 else 1):",
+          "                z = 0 if e == 0 else nz - 1",
+          "                zm = z - 1",
+          "                if zm < 0:",
+          "                    zm = nz - 1 if pz else 0",
+          "                zp = z + 1",
+          "                if zp >= nz:",
+          "                    zp = 0 if pz else nz - 1",
+          "                if has_force:",
+          f"                    o = {cell}_f({loads('zm', 'zp')}, g0[z], g1[z], g2[z], k)",
+          "                else:",
+          f"                    o = {cell}({loads('zm', 'zp')}, k)",
+          store,
+          "            if rowflag[b, x, y] != 0:",
+          "                for z in range(nz):",
+          "                    t = ntype[b, x, y, z]",
+          "                    if t == NEAR:",
+          "                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,",
+          "                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)",
+          "                        if has_force:",
+          f"                            o = {cell}_f({', '.join(f'tmp[{i}, 0]' for i in range(q))},",
+          "                                g0[z], g1[z], g2[z], k)",
+          "                        else:",
+          f"                            o = {cell}({', '.join(f'tmp[{i}, 0]' for i in range(q))}, k)"]
+    L += [f"                        d{i}[z] = o[{i}]" for i in range(q)]
+    L += ["                    elif t == SOLID:",
+          f"                        for i in range({q}):",
+          "                            fn[b, i, x, y, z] = fo[b, i, x, y, z]"]
+    return "\n".join(L) + "\n"
+
+
+HEADER = '''"""GENERATED by ``python -m mlprl.lbm.codegen``; do not edit (edit codegen.py instead).
+
+Unrolled per-cell collision functions (shared by the CPU and CUDA back ends) and the fused CPU
+row kernels, one per lattice x collision model. See :mod:`mlprl.lbm.codegen`.
+"""
+
+# ruff: noqa
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .codes import (
+    NEAR,
+    P_CS2,
+    P_D3,
+    P_HALF,
+    P_K3,
+    P_K9,
+    P_K15,
+    P_K45,
+    P_OMEGA,
+    P_OMEGA_MINUS,
+    P_ONE,
+    P_SMAG,
+    P_TAU,
+    P_TWO,
+    P_ZERO,
+    PERIODIC,
+    SOLID,
+)
+from .kernels_cpu import fix_node
+
+_OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
+_CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
+'''
+
+
+def module_source() -> str:
+    parts = [HEADER]
+    for name in LATTICE_NAMES:
+        for model in MODELS:
+            parts.append("\n\n" + cell_source(name, model, False))
+            parts.append("\n\n" + cell_source(name, model, True))
+            parts.append("\n\n" + kernel_source(name, model))
+    table = ["\n\nSTEP_KERNELS = {"]
+    for name in LATTICE_NAMES:
+        for model in MODELS:
+            table.append(f'    ("{name}", "{model}"): step_{name.lower()}_{model},')
+    table.append("}\n")
+    cells = ["\nCELL_FUNCTIONS = {"]
+    for name in LATTICE_NAMES:
+        for model in MODELS:
+            t = f"{name.lower()}_{model}"
+            cells.append(f'    ("{name}", "{model}"): (cell_{t}, cell_{t}_f),')
+    cells.append("}\n")
+    return "".join(parts) + "\n".join(table) + "\n".join(cells)
+
+
+GENERATED_PATH = Path(__file__).with_name("kernels_generated.py")
+
+
+def main() -> None:
+    GENERATED_PATH.write_text(module_source())
+    print(f"wrote {GENERATED_PATH}")
+
+
+if __name__ == "__main__":
+    main()
+
+_ = np  # numpy is used by generated code only through the header

@@ -1,0 +1,724 @@
+"""Numba CPU kernels: fused pull stream-collide over contiguous rows, plus the small helpers.
+
+Layout: populations ``f[b, i, x, y, z]`` (batch, population, 3-D view; 2-D grids are viewed as
+``(nx, 1, ny)``), the last axis contiguous. One step of :func:`fused_step`, for every row
+``(b, x, y)`` in parallel (``prange`` over chunks of rows):
+
+1. gather: ``tmp[i, z] = f_old[b, i, x - cx, y - cy, z - cz]`` (periodic wrap, clamped otherwise),
+   a shifted contiguous copy per population that the compiler vectorises;
+2. fix-up (only rows holding a non-plain node): links whose source is solid or outside a
+   non-periodic face are replaced by the boundary rule (:mod:`mlprl.lbm.cell`);
+3. collide the row (BGK, TRT or regularised BGK + Smagorinsky, Guo forcing) with the loops over
+   ``z`` innermost so that they vectorise, and write ``f_new[b, :, x, y, :]``;
+4. solid nodes keep their populations (they are never read by fluid nodes).
+
+The same link rules are written, vectorised, in :mod:`mlprl.lbm.reference` (the test oracle) and,
+per thread, in :mod:`mlprl.lbm.kernels_cuda`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .cell import anti_bounce_back, feq_scalar, guo_source, moving_bounce_back, smagorinsky_omega
+from .codes import (
+    BGK,
+    FLUID,
+    NEAR,
+    P_CS2,
+    P_D3,
+    P_HALF,
+    P_K3,
+    P_K6,
+    P_K9,
+    P_K15,
+    P_K45,
+    P_OMEGA,
+    P_OMEGA_MINUS,
+    P_ONE,
+    P_SMAG,
+    P_TAU,
+    P_TWO,
+    PERIODIC,
+    PRESSURE,
+    SOLID,
+    TRT,
+    UNCOVERED,
+    VELOCITY,
+    WALL,
+)
+
+_OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
+
+
+@njit(**_OPTS)
+def _collide_row(tmp, fn, b, x, y, n, cf, w, opp, model, prm, scr, force, has_force):
+    """Collide the gathered populations ``tmp[:, :n]`` of row (b, x, y) into ``fn``."""
+    q = tmp.shape[0]
+    one = prm[P_ONE]
+    k3 = prm[P_K3]
+    k45 = prm[P_K45]
+    k15 = prm[P_K15]
+    k9 = prm[P_K9]
+    half = prm[P_HALF]
+    cs2 = prm[P_CS2]
+    rho = scr[0]
+    ux = scr[1]
+    uy = scr[2]
+    uz = scr[3]
+    usq = scr[4]
+    om = scr[5]
+    fb, fx_, fy_ = (b, x, y) if has_force else (0, 0, 0)
+    fr0 = force[fb, 0, fx_, fy_]
+    fr1 = force[fb, 1, fx_, fy_]
+    fr2 = force[fb, 2, fx_, fy_]
+    for z in range(n):
+        rho[z] = 0
+        ux[z] = 0
+        uy[z] = 0
+        uz[z] = 0
+    for i in range(q):
+        cx = cf[i, 0]
+        cy = cf[i, 1]
+        cz = cf[i, 2]
+        t = tmp[i]
+        for z in range(n):
+            v = t[z]
+            rho[z] += v
+            ux[z] += cx * v
+            uy[z] += cy * v
+            uz[z] += cz * v
+    if has_force:
+        for z in range(n):
+            inv = one / rho[z]
+            ux[z] = (ux[z] + half * fr0[z]) * inv
+            uy[z] = (uy[z] + half * fr1[z]) * inv
+            uz[z] = (uz[z] + half * fr2[z]) * inv
+    else:
+        for z in range(n):
+            inv = one / rho[z]
+            ux[z] *= inv
+            uy[z] *= inv
+            uz[z] *= inv
+    for z in range(n):
+        usq[z] = ux[z] * ux[z] + uy[z] * uy[z] + uz[z] * uz[z]
+
+    if model == BGK:
+        omega = prm[P_OMEGA]
+        pref = one - half * omega
+        for i in range(q):
+            cx = cf[i, 0]
+            cy = cf[i, 1]
+            cz = cf[i, 2]
+            wi = w[i]
+            t = tmp[i]
+            o = fn[b, i, x, y]
+            if has_force:
+                for z in range(n):
+                    cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
+                    feq = feq_scalar(wi, rho[z], cu, usq[z], one, k3, k45, k15)
+                    src = guo_source(wi, cx, cy, cz, ux[z], uy[z], uz[z], fr0[z], fr1[z],
+                                     fr2[z], cu, pref, k3, k9)
+                    o[z] = t[z] + omega * (feq - t[z]) + src
+            else:
+                for z in range(n):
+                    cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
+                    feq = feq_scalar(wi, rho[z], cu, usq[z], one, k3, k45, k15)
+                    o[z] = t[z] + omega * (feq - t[z])
+    elif model == TRT:
+        omp = prm[P_OMEGA]
+        omm = prm[P_OMEGA_MINUS]
+        pref_p = one - half * omp
+        pref_m = one - half * omm
+        for i in range(q):
+            cx = cf[i, 0]
+            cy = cf[i, 1]
+            cz = cf[i, 2]
+            wi = w[i]
+            ti = tmp[i]
+            tj = tmp[opp[i]]
+            o = fn[b, i, x, y]
+            for z in range(n):
+                cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
+                fp = half * (ti[z] + tj[z])
+                fm = half * (ti[z] - tj[z])
+                feqp = wi * rho[z] * (one + k45 * cu * cu - k15 * usq[z])
+                feqm = wi * rho[z] * k3 * cu
+                o[z] = ti[z] - omp * (fp - feqp) - omm * (fm - feqm)
+            if has_force:
+                for z in range(n):
+                    cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
+                    cfz = cx * fr0[z] + cy * fr1[z] + cz * fr2[z]
+                    ufz = ux[z] * fr0[z] + uy[z] * fr1[z] + uz[z] * fr2[z]
+                    o[z] += wi * (pref_p * (k9 * cu * cfz - k3 * ufz) + pref_m * k3 * cfz)
+    else:  # RBGK_SMAGORINSKY
+        tau0 = prm[P_TAU]
+        smag = prm[P_SMAG]
+        d3 = prm[P_D3]
+        pxx = scr[6]
+        pyy = scr[7]
+        pzz = scr[8]
+        pxy = scr[9]
+        pxz = scr[10]
+        pyz = scr[11]
+        for z in range(n):
+            pxx[z] = 0
+            pyy[z] = 0
+            pzz[z] = 0
+            pxy[z] = 0
+            pxz[z] = 0
+            pyz[z] = 0
+        for i in range(q):
+            cx = cf[i, 0]
+            cy = cf[i, 1]
+            cz = cf[i, 2]
+            cxx = cx * cx
+            cyy = cy * cy
+            czz = cz * cz
+            cxy = cx * cy
+            cxz = cx * cz
+            cyz = cy * cz
+            t = tmp[i]
+            for z in range(n):
+                v = t[z]
+                pxx[z] += cxx * v
+                pyy[z] += cyy * v
+                pzz[z] += czz * v
+                pxy[z] += cxy * v
+                pxz[z] += cxz * v
+                pyz[z] += cyz * v
+        for z in range(n):
+            r = rho[z]
+            pxx[z] -= r * (ux[z] * ux[z] + cs2)
+            pyy[z] -= r * (uy[z] * uy[z] + cs2)
+            pzz[z] -= r * (uz[z] * uz[z] + cs2)
+            pxy[z] -= r * ux[z] * uy[z]
+            pxz[z] -= r * ux[z] * uz[z]
+            pyz[z] -= r * uy[z] * uz[z]
+            pyy[z] *= d3  # 2-D grids: the viewed y axis is not a dimension
+            norm = math.sqrt(pxx[z] * pxx[z] + pyy[z] * pyy[z] + pzz[z] * pzz[z]
+                             + 2 * (pxy[z] * pxy[z] + pxz[z] * pxz[z] + pyz[z] * pyz[z]))
+            om[z] = smagorinsky_omega(tau0, norm, r, smag, half, one)
+        for i in range(q):
+            cx = cf[i, 0]
+            cy = cf[i, 1]
+            cz = cf[i, 2]
+            cxx = cx * cx - cs2
+            cyy = cy * cy - cs2
+            czz = cz * cz - cs2
+            cxy = 2 * cx * cy
+            cxz = 2 * cx * cz
+            cyz = 2 * cy * cz
+            wi = w[i]
+            o = fn[b, i, x, y]
+            for z in range(n):
+                cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
+                feq = feq_scalar(wi, rho[z], cu, usq[z], one, k3, k45, k15)
+                f1 = wi * k45 * (cxx * pxx[z] + cyy * pyy[z] + czz * pzz[z] + cxy * pxy[z]
+                                 + cxz * pxz[z] + cyz * pyz[z])
+                o[z] = feq + (one - om[z]) * f1
+            if has_force:
+                for z in range(n):
+                    cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
+                    cfz = cx * fr0[z] + cy * fr1[z] + cz * fr2[z]
+                    ufz = ux[z] * fr0[z] + uy[z] * fr1[z] + uz[z] * fr2[z]
+                    o[z] += wi * ((one - half * om[z]) * (k9 * cu * cfz - k3 * ufz) + half * k3 * cfz)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _wall_velocity_dot(face, fu_x, fu_y, fu_z, x, y, z, cx, cy, cz):
+    if face < 2:
+        return cx * fu_x[face, 0, y, z] + cy * fu_x[face, 1, y, z] + cz * fu_x[face, 2, y, z]
+    if face < 4:
+        f = face - 2
+        return cx * fu_y[f, 0, x, z] + cy * fu_y[f, 1, x, z] + cz * fu_y[f, 2, x, z]
+    f = face - 4
+    return cx * fu_z[f, 0, x, y] + cy * fu_z[f, 1, x, y] + cz * fu_z[f, 2, x, y]
+
+
+@njit(**_OPTS)
+def fix_node(fo, tmp, zcol, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
+              ci, cf, w, opp, prm):
+    """Apply the boundary rule to every link of node (b, x, y, z) whose source is not fluid."""
+    q = ci.shape[0]
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    k6 = prm[P_K6]
+    one = prm[P_ONE]
+    k45 = prm[P_K45]
+    k15 = prm[P_K15]
+    two = prm[P_TWO]
+    rho = fo[b, 0, x, y, z] * 0
+    mx = rho
+    my = rho
+    mz = rho
+    for i in range(q):
+        v = fo[b, i, x, y, z]
+        rho += v
+        mx += cf[i, 0] * v
+        my += cf[i, 1] * v
+        mz += cf[i, 2] * v
+    ux = mx / rho
+    uy = my / rho
+    uz = mz / rho
+    usq = ux * ux + uy * uy + uz * uz
+    px = face_kind[0] == PERIODIC
+    py = face_kind[2] == PERIODIC
+    pz = face_kind[4] == PERIODIC
+    for i in range(q):
+        sx = x - ci[i, 0]
+        sy = y - ci[i, 1]
+        sz = z - ci[i, 2]
+        best = 99
+        bface = -1
+        if sx < 0:
+            if px:
+                sx += nx
+            elif face_kind[0] < best:
+                best = face_kind[0]
+                bface = 0
+        elif sx >= nx:
+            if px:
+                sx -= nx
+            elif face_kind[1] < best:
+                best = face_kind[1]
+                bface = 1
+        if sy < 0:
+            if py:
+                sy += ny
+            elif face_kind[2] < best:
+                best = face_kind[2]
+                bface = 2
+        elif sy >= ny:
+            if py:
+                sy -= ny
+            elif face_kind[3] < best:
+                best = face_kind[3]
+                bface = 3
+        if sz < 0:
+            if pz:
+                sz += nz
+            elif face_kind[4] < best:
+                best = face_kind[4]
+                bface = 4
+        elif sz >= nz:
+            if pz:
+                sz -= nz
+            elif face_kind[5] < best:
+                best = face_kind[5]
+                bface = 5
+        cx = cf[i, 0]
+        cy = cf[i, 1]
+        cz = cf[i, 2]
+        if bface >= 0:
+            if best == WALL or best == VELOCITY:
+                cuw = _wall_velocity_dot(bface, fu_x, fu_y, fu_z, x, y, z, cx, cy, cz)
+                tmp[i, zcol] = moving_bounce_back(fo[b, opp[i], x, y, z], w[i], rho, cuw, k6)
+                continue
+            if best == PRESSURE:
+                cu = cx * ux + cy * uy + cz * uz
+                tmp[i, zcol] = anti_bounce_back(fo[b, opp[i], x, y, z], w[i], face_rho[bface], cu,
+                                                usq, one, k45, k15, two)
+                continue
+            # outflow: zero gradient, copy from the node clamped into the domain
+            sx = min(max(sx, 0), nx - 1)
+            sy = min(max(sy, 0), ny - 1)
+            sz = min(max(sz, 0), nz - 1)
+        if ntype[b, sx, sy, sz] == SOLID:
+            cuw = (cx * usolid[b, 0, sx, sy, sz] + cy * usolid[b, 1, sx, sy, sz]
+                   + cz * usolid[b, 2, sx, sy, sz])
+            tmp[i, zcol] = moving_bounce_back(fo[b, opp[i], x, y, z], w[i], rho, cuw, k6)
+        else:
+            tmp[i, zcol] = fo[b, i, sx, sy, sz]
+
+
+@njit(parallel=True, **_OPTS)
+def fused_step(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho, force,
+               has_force, ci, cf, w, opp, model, prm, nchunks):
+    """One fused pull stream-collide step ``fo -> fn`` for every batch member (see module doc)."""
+    nb = fo.shape[0]
+    q = fo.shape[1]
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    px = face_kind[0] == PERIODIC
+    py = face_kind[2] == PERIODIC
+    pz = face_kind[4] == PERIODIC
+    nrows = nb * nx * ny
+    for ch in prange(nchunks):
+        tmp = np.empty((q, nz), dtype=fo.dtype)
+        scr = np.empty((12, nz), dtype=fo.dtype)
+        r0 = ch * nrows // nchunks
+        r1 = (ch + 1) * nrows // nchunks
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            for i in range(q):
+                xs = x - ci[i, 0]
+                ys = y - ci[i, 1]
+                if xs < 0:
+                    xs = xs + nx if px else 0
+                elif xs >= nx:
+                    xs = xs - nx if px else nx - 1
+                if ys < 0:
+                    ys = ys + ny if py else 0
+                elif ys >= ny:
+                    ys = ys - ny if py else ny - 1
+                src = fo[b, i, xs, ys]
+                dst = tmp[i]
+                cz = ci[i, 2]
+                if cz == 0:
+                    for z in range(nz):
+                        dst[z] = src[z]
+                elif cz == 1:
+                    for z in range(1, nz):
+                        dst[z] = src[z - 1]
+                    dst[0] = src[nz - 1] if pz else src[0]
+                else:
+                    for z in range(nz - 1):
+                        dst[z] = src[z + 1]
+                    dst[nz - 1] = src[0] if pz else src[nz - 1]
+            special = rowflag[b, x, y] != 0
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] == NEAR:
+                        fix_node(fo, tmp, z, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                                  fu_z, face_rho, ci, cf, w, opp, prm)
+            _collide_row(tmp, fn, b, x, y, nz, cf, w, opp, model, prm, scr, force, has_force)
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] == SOLID:
+                        for i in range(q):
+                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+
+
+@njit(parallel=True, **_OPTS)
+def density_guard(f, ntype):
+    """Return (smallest fluid density, number of non-finite fluid densities)."""
+    nb, q, nx, ny, nz = f.shape
+    nrows = nb * nx
+    mins = np.empty(nrows, dtype=np.float64)
+    bad = np.zeros(nrows, dtype=np.int64)
+    for r in prange(nrows):
+        b = r // nx
+        x = r % nx
+        m = np.inf
+        nbad = 0
+        for y in range(ny):
+            for z in range(nz):
+                if ntype[b, x, y, z] == SOLID:
+                    continue
+                s = 0.0
+                for i in range(q):
+                    s += f[b, i, x, y, z]
+                if not math.isfinite(s):
+                    nbad += 1
+                elif s < m:
+                    m = s
+        mins[r] = m
+        bad[r] = nbad
+    return mins.min(), bad.sum()
+
+
+@njit(parallel=True, **_OPTS)
+def macroscopic(f, ntype, usolid, force, has_force, cf, half, rho_out, u_out):
+    """Density and velocity (Guo: ``u = (sum c f - F/2) / rho`` of post-collision ``f``).
+
+    Solid nodes report the solid's velocity.
+    """
+    nb, q, nx, ny, nz = f.shape
+    for r in prange(nb * nx):
+        b = r // nx
+        x = r % nx
+        for y in range(ny):
+            for z in range(nz):
+                rho = f[b, 0, x, y, z] * 0
+                mx = rho
+                my = rho
+                mz = rho
+                for i in range(q):
+                    v = f[b, i, x, y, z]
+                    rho += v
+                    mx += cf[i, 0] * v
+                    my += cf[i, 1] * v
+                    mz += cf[i, 2] * v
+                if has_force:
+                    mx -= half * force[b, 0, x, y, z]
+                    my -= half * force[b, 1, x, y, z]
+                    mz -= half * force[b, 2, x, y, z]
+                rho_out[b, x, y, z] = rho
+                if ntype[b, x, y, z] == SOLID:
+                    for a in range(3):
+                        u_out[b, a, x, y, z] = usolid[b, a, x, y, z]
+                else:
+                    u_out[b, 0, x, y, z] = mx / rho
+                    u_out[b, 1, x, y, z] = my / rho
+                    u_out[b, 2, x, y, z] = mz / rho
+
+
+@njit(**_OPTS)
+def set_equilibrium(f, rho, u, cf, w, prm):
+    """``f = feq(rho, u)`` everywhere; rho ``(B, nx, ny, nz)``, u ``(B, 3, nx, ny, nz)``."""
+    nb, q, nx, ny, nz = f.shape
+    one = prm[P_ONE]
+    k3 = prm[P_K3]
+    k45 = prm[P_K45]
+    k15 = prm[P_K15]
+    for b in range(nb):
+        for x in range(nx):
+            for y in range(ny):
+                for z in range(nz):
+                    ux = u[b, 0, x, y, z]
+                    uy = u[b, 1, x, y, z]
+                    uz = u[b, 2, x, y, z]
+                    usq = ux * ux + uy * uy + uz * uz
+                    for i in range(q):
+                        cu = cf[i, 0] * ux + cf[i, 1] * uy + cf[i, 2] * uz
+                        f[b, i, x, y, z] = feq_scalar(w[i], rho[b, x, y, z], cu, usq, one, k3,
+                                                      k45, k15)
+
+
+@njit(**_OPTS)
+def impose_equilibrium(f, nodes, u, rho_fixed, cf, w, prm):
+    """Set listed nodes to ``feq(rho, u)``; ``rho_fixed`` NaN means the node's own density.
+
+    nodes: int64 ``(B, M)`` flat indices into ``(nx, ny, nz)`` (-1 = unused slot);
+    u: ``(B, 3, M)``; rho_fixed: ``(B, M)``.
+    """
+    nb = f.shape[0]
+    q = f.shape[1]
+    flat = f.reshape(nb, q, -1)
+    one = prm[P_ONE]
+    k3 = prm[P_K3]
+    k45 = prm[P_K45]
+    k15 = prm[P_K15]
+    for b in range(nb):
+        for m in range(nodes.shape[1]):
+            n = nodes[b, m]
+            if n < 0:
+                continue
+            rho = rho_fixed[b, m]
+            if math.isnan(rho):
+                rho = flat[b, 0, n] * 0
+                for i in range(q):
+                    rho += flat[b, i, n]
+            ux = u[b, 0, m]
+            uy = u[b, 1, m]
+            uz = u[b, 2, m]
+            usq = ux * ux + uy * uy + uz * uz
+            for i in range(q):
+                cu = cf[i, 0] * ux + cf[i, 1] * uy + cf[i, 2] * uz
+                flat[b, i, n] = feq_scalar(w[i], rho, cu, usq, one, k3, k45, k15)
+
+
+@njit(inline="always", cache=True, error_model="numpy")
+def _wrap(s, n, periodic):
+    """Index ``s`` mapped into ``[0, n)`` on a periodic axis, or -1 when outside a closed one."""
+    if s < 0:
+        return s + n if periodic else -1
+    if s >= n:
+        return s - n if periodic else -1
+    return s
+
+
+@njit(**_OPTS)
+def update_solid_region(f, ntype, usolid, mask, wall_u, ox, oy, oz, face_kind, ci, cf, w, prm):
+    """Write a new solid mask into the region starting at (ox, oy, oz) and refill uncovered nodes.
+
+    mask ``(B, rx, ry, rz)`` bool, wall_u ``(B, 3, rx, ry, rz)``. Refill rule: a node that was
+    solid and is now fluid gets ``feq(rho_n, u_s)``, with ``rho_n`` the mean density of its fluid
+    lattice neighbours (1 when it has none) and ``u_s`` the velocity the solid had there.
+    Node flags (NEAR) and row flags must be refreshed afterwards (:func:`refresh_flags`).
+    Returns the number of refilled nodes.
+    """
+    nb, q, nx, ny, nz = f.shape
+    _, rx, ry, rz = mask.shape
+    px = face_kind[0] == PERIODIC
+    py = face_kind[2] == PERIODIC
+    pz = face_kind[4] == PERIODIC
+    one = prm[P_ONE]
+    k3 = prm[P_K3]
+    k45 = prm[P_K45]
+    k15 = prm[P_K15]
+    nrefill = 0
+    for b in range(nb):
+        for a in range(rx):
+            for c in range(ry):
+                for e in range(rz):
+                    x = ox + a
+                    y = oy + c
+                    z = oz + e
+                    if mask[b, a, c, e]:
+                        ntype[b, x, y, z] = SOLID
+                        for k in range(3):
+                            usolid[b, k, x, y, z] = wall_u[b, k, a, c, e]
+                    elif ntype[b, x, y, z] == SOLID:
+                        ntype[b, x, y, z] = UNCOVERED
+                        nrefill += 1
+        if nrefill == 0:
+            continue
+        for a in range(rx):
+            for c in range(ry):
+                for e in range(rz):
+                    x = ox + a
+                    y = oy + c
+                    z = oz + e
+                    if ntype[b, x, y, z] != UNCOVERED:
+                        continue
+                    total = 0.0
+                    count = 0
+                    for i in range(1, q):
+                        sx = _wrap(x + ci[i, 0], nx, px)
+                        sy = _wrap(y + ci[i, 1], ny, py)
+                        sz = _wrap(z + ci[i, 2], nz, pz)
+                        if sx < 0 or sy < 0 or sz < 0:
+                            continue
+                        t = ntype[b, sx, sy, sz]
+                        if t == SOLID or t == UNCOVERED:
+                            continue
+                        rho_n = 0.0
+                        for j in range(q):
+                            rho_n += f[b, j, sx, sy, sz]
+                        total += rho_n
+                        count += 1
+                    rho = total / count if count > 0 else 1.0
+                    ux = usolid[b, 0, x, y, z]
+                    uy = usolid[b, 1, x, y, z]
+                    uz = usolid[b, 2, x, y, z]
+                    usq = ux * ux + uy * uy + uz * uz
+                    rho_t = one * rho
+                    for i in range(q):
+                        cu = cf[i, 0] * ux + cf[i, 1] * uy + cf[i, 2] * uz
+                        f[b, i, x, y, z] = feq_scalar(w[i], rho_t, cu, usq, one, k3, k45, k15)
+        for a in range(rx):
+            for c in range(ry):
+                for e in range(rz):
+                    x = ox + a
+                    y = oy + c
+                    z = oz + e
+                    if ntype[b, x, y, z] == UNCOVERED:
+                        ntype[b, x, y, z] = FLUID
+                        for k in range(3):
+                            usolid[b, k, x, y, z] = 0
+    return nrefill
+
+
+@njit(**_OPTS)
+def refresh_flags(ntype, rowflag, x0, x1, y0, y1, z0, z1, face_kind, ci):
+    """Recompute NEAR flags of the non-solid nodes in the box [x0,x1) x [y0,y1) x [z0,z1) and
+    the row flags of its rows. A node is NEAR when one of its links has a solid source or leaves
+    the domain through a non-periodic face. Box bounds may extend one node outside the domain
+    (wrapped on periodic axes, skipped otherwise)."""
+    nb, nx, ny, nz = ntype.shape
+    q = ci.shape[0]
+    px = face_kind[0] == PERIODIC
+    py = face_kind[2] == PERIODIC
+    pz = face_kind[4] == PERIODIC
+    for b in range(nb):
+        for xx in range(x0, x1):
+            x = _wrap(xx, nx, px)
+            if x < 0:
+                continue
+            for yy in range(y0, y1):
+                y = _wrap(yy, ny, py)
+                if y < 0:
+                    continue
+                for zz in range(z0, z1):
+                    z = _wrap(zz, nz, pz)
+                    if z < 0 or ntype[b, x, y, z] == SOLID:
+                        continue
+                    near = False
+                    for i in range(1, q):
+                        sx = _wrap(x - ci[i, 0], nx, px)
+                        sy = _wrap(y - ci[i, 1], ny, py)
+                        sz = _wrap(z - ci[i, 2], nz, pz)
+                        if sx < 0 or sy < 0 or sz < 0 or ntype[b, sx, sy, sz] == SOLID:
+                            near = True
+                            break
+                    ntype[b, x, y, z] = NEAR if near else FLUID
+                flag = 0
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        flag = 1
+                        break
+                rowflag[b, x, y] = flag
+
+
+@njit(**_OPTS)
+def momentum_exchange(fprev, ntype, usolid, body, ox, oy, oz, center, face_kind, ci, cf, w, opp,
+                      k6, out_force, out_moment):
+    """Force and moment tensor the fluid exerted on the solid nodes of ``body`` in the last step.
+
+    Galilean-invariant momentum exchange (Wen, Zhang, Tu, Wang & Fang 2014, J. Comput. Phys.
+    266, 161): for every link from a solid node s to a fluid node x_f = s + c_i,
+    ``F += f_out (c_opp - u_w) - f_in (c_i - u_w)`` with ``f_out = f*_opp(i)(x_f)`` (post-collision,
+    towards the wall) and ``f_in`` the bounced-back population that the step gave x_f. Moments
+    ``M[a, b] += r_a F_b`` with ``r`` the link midpoint minus ``center`` (3-D view coordinates).
+    body: ``(B, rx, ry, rz)`` bool over the region at (ox, oy, oz).
+    """
+    nb, q, nx, ny, nz = fprev.shape
+    _, rx, ry, rz = body.shape
+    px = face_kind[0] == PERIODIC
+    py = face_kind[2] == PERIODIC
+    pz = face_kind[4] == PERIODIC
+    for b in range(nb):
+        fxs = 0.0
+        fys = 0.0
+        fzs = 0.0
+        m = np.zeros((3, 3))
+        for a in range(rx):
+            for c in range(ry):
+                for e in range(rz):
+                    if not body[b, a, c, e]:
+                        continue
+                    x = ox + a
+                    y = oy + c
+                    z = oz + e
+                    if ntype[b, x, y, z] != SOLID:
+                        continue
+                    uwx = float(usolid[b, 0, x, y, z])
+                    uwy = float(usolid[b, 1, x, y, z])
+                    uwz = float(usolid[b, 2, x, y, z])
+                    for i in range(1, q):
+                        sx = _wrap(x + ci[i, 0], nx, px)
+                        sy = _wrap(y + ci[i, 1], ny, py)
+                        sz = _wrap(z + ci[i, 2], nz, pz)
+                        if sx < 0 or sy < 0 or sz < 0 or ntype[b, sx, sy, sz] == SOLID:
+                            continue
+                        rho = 0.0
+                        for j in range(q):
+                            rho += fprev[b, j, sx, sy, sz]
+                        cx = float(cf[i, 0])
+                        cy = float(cf[i, 1])
+                        cz = float(cf[i, 2])
+                        f_out = float(fprev[b, opp[i], sx, sy, sz])
+                        f_in = f_out + k6 * w[i] * rho * (cx * uwx + cy * uwy + cz * uwz)
+                        gx = -f_out * (cx + uwx) - f_in * (cx - uwx)
+                        gy = -f_out * (cy + uwy) - f_in * (cy - uwy)
+                        gz = -f_out * (cz + uwz) - f_in * (cz - uwz)
+                        fxs += gx
+                        fys += gy
+                        fzs += gz
+                        r0 = x + 0.5 * cx - center[0]
+                        r1 = y + 0.5 * cy - center[1]
+                        r2 = z + 0.5 * cz - center[2]
+                        m[0, 0] += r0 * gx
+                        m[0, 1] += r0 * gy
+                        m[0, 2] += r0 * gz
+                        m[1, 0] += r1 * gx
+                        m[1, 1] += r1 * gy
+                        m[1, 2] += r1 * gz
+                        m[2, 0] += r2 * gx
+                        m[2, 1] += r2 * gy
+                        m[2, 2] += r2 * gz
+        out_force[b, 0] = fxs
+        out_force[b, 1] = fys
+        out_force[b, 2] = fzs
+        for a in range(3):
+            for c in range(3):
+                out_moment[b, a, c] = m[a, c]

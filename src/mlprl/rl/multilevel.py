@@ -1,0 +1,174 @@
+"""The multi-level policy: chained filters, a base module and residual modules summed pre-squash.
+
+Policy (DESIGN.md section 1, eq. 9; levels 0-based here, 0 = coarsest): with ``f`` active filters
+the input window is taken to live at level ``f``; ``hats = filter_chain(s^p, filters[:f])`` gives
+``hats[j]`` at every level j <= f, and
+
+- base module:        ``(mu_0, log_std_0) = g_0(hats[0] + s^i)`` (``+`` = concatenation),
+- residual module r:  ``(mu_r, log_std_r) = g_r((hats[r] - hats[r-1]) + s^i)``, r = 1..n_res,
+
+each a Gaussian in pre-squash space. The modules' Gaussians are independent and are summed:
+
+    u = sum_r u_r,  u ~ N(sum_r mu_r, sum_r std_r^2),  a = tanh(u),
+
+so the policy is one diagonal Gaussian followed by one tanh and ``log pi(a|s)`` is exact
+(change of variables with the stable tanh log-determinant, :mod:`mlprl.rl.networks`). The total
+log std is ``0.5 * logsumexp_r(2 log_std_r)`` (exactly ``log_std_0`` when no residual is
+active). Each residual module starts with its mean head at exactly zero (weights and bias) and
+its log-std head at a constant ``residual_init_log_std`` (weights zero), so adding it leaves the
+deterministic action ``tanh(sum mu)`` unchanged bit for bit and the variance practically
+unchanged (exp(2 * -5) = 4.5e-5 added), while the variance stays trainable.
+
+All modules of all levels exist from construction (the checkpoint layout never changes);
+``n_filters`` and ``n_residuals`` (saved buffers) say how many are active.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from mlprl.rl.filters import AutoEncoderFilter, filter_chain, filter_loss
+from mlprl.rl.networks import SquashedGaussianActor, squashed_gaussian_sample
+from mlprl.rl.obs import ObsLayout
+
+
+class MultiLevelPolicy(nn.Module):
+    """Filters + base + residual Gaussian modules for ``n_levels`` resolution levels.
+
+    Implements the SAC actor interface (``sample``, ``deterministic``) of :mod:`mlprl.rl.networks`.
+
+    Args:
+        layout: sizes of the window s^p and of s^i in the flat observation.
+        action_dim: size of the action.
+        n_levels: number of resolution levels m (>= 1); m - 1 filters and residual modules.
+        hidden_sizes: hidden widths of each policy module.
+        log_std_bounds: clamp range of each module's log std.
+        bottleneck_dim: width of each filter's code.
+        filter_hidden_sizes: each filter's encoder hidden widths.
+        residual_init_log_std: initial log std of a residual module (mean starts at 0).
+    """
+
+    def __init__(
+        self,
+        layout: ObsLayout,
+        action_dim: int,
+        n_levels: int,
+        hidden_sizes: Sequence[int] = (256, 256),
+        log_std_bounds: tuple[float, float] = (-20.0, 2.0),
+        bottleneck_dim: int = 8,
+        filter_hidden_sizes: Sequence[int] = (64,),
+        residual_init_log_std: float = -5.0,
+    ) -> None:
+        super().__init__()
+        if n_levels < 1:
+            raise ValueError(f"n_levels must be >= 1, got {n_levels}")
+        if not log_std_bounds[0] <= residual_init_log_std <= log_std_bounds[1]:
+            raise ValueError(
+                f"residual_init_log_std must be in log_std_bounds {log_std_bounds}, got {residual_init_log_std}"
+            )
+        self.layout = layout
+        self.action_dim = int(action_dim)
+        self.n_levels = int(n_levels)
+        d = layout.flat_dim
+        self.base = SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds)
+        self.residuals = nn.ModuleList(
+            SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds) for _ in range(n_levels - 1)
+        )
+        with torch.no_grad():
+            for res in self.residuals:
+                res.mean_head.weight.zero_()
+                res.mean_head.bias.zero_()
+                res.log_std_head.weight.zero_()
+                res.log_std_head.bias.fill_(residual_init_log_std)
+        self.filters = nn.ModuleList(
+            AutoEncoderFilter(layout.proprio_dim, bottleneck_dim, filter_hidden_sizes) for _ in range(n_levels - 1)
+        )
+        self.register_buffer("n_filters", torch.zeros((), dtype=torch.long))
+        self.register_buffer("n_residuals", torch.zeros((), dtype=torch.long))
+
+    # ------------------------------------------------------------------ active modules
+    def set_active(self, n_filters: int, n_residuals: int) -> None:
+        """Activate the first ``n_filters`` filters and ``n_residuals`` residual modules."""
+        if not 0 <= n_filters <= self.n_levels - 1:
+            raise ValueError(f"n_filters must be in [0, {self.n_levels - 1}], got {n_filters}")
+        if not 0 <= n_residuals <= n_filters:
+            raise ValueError(f"n_residuals must be in [0, n_filters={n_filters}], got {n_residuals}")
+        self.n_filters.fill_(n_filters)
+        self.n_residuals.fill_(n_residuals)
+
+    @property
+    def active(self) -> tuple[int, int]:
+        """``(n_filters, n_residuals)``."""
+        return int(self.n_filters), int(self.n_residuals)
+
+    # ------------------------------------------------------------------ forward pieces
+    def _split(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        p = self.layout.proprio_dim
+        return obs[..., :p], obs[..., p:]
+
+    def windows(self, obs: torch.Tensor, n_filters: int | None = None) -> list[torch.Tensor]:
+        """``hats`` of :func:`mlprl.rl.filters.filter_chain` for the active (or given) filters."""
+        f = self.active[0] if n_filters is None else n_filters
+        window, _ = self._split(obs)
+        return filter_chain(window, self.filters[:f])
+
+    def gaussian_params(
+        self, obs: torch.Tensor, n_filters: int | None = None, n_residuals: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pre-squash ``(mean, log_std)`` of the summed Gaussian (active modules unless given)."""
+        f_act, r_act = self.active
+        f = f_act if n_filters is None else int(n_filters)
+        r = r_act if n_residuals is None else int(n_residuals)
+        if not 0 <= r <= f <= self.n_levels - 1:
+            raise ValueError(f"need 0 <= n_residuals ({r}) <= n_filters ({f}) <= {self.n_levels - 1}")
+        _, task = self._split(obs)
+        hats = self.windows(obs, f)
+        mean, log_std = self.base.gaussian_params(torch.cat((hats[0], task), -1))
+        if r == 0:
+            return mean, log_std
+        log_vars = [2.0 * log_std]
+        for k in range(1, r + 1):
+            m_k, ls_k = self.residuals[k - 1].gaussian_params(torch.cat((hats[k] - hats[k - 1], task), -1))
+            mean = mean + m_k
+            log_vars.append(2.0 * ls_k)
+        return mean, 0.5 * torch.logsumexp(torch.stack(log_vars), dim=0)
+
+    # ------------------------------------------------------------------ actor interface
+    def sample(
+        self, obs: torch.Tensor, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised action ``tanh(u)`` and its exact log-probability (B,)."""
+        mean, log_std = self.gaussian_params(obs)
+        return squashed_gaussian_sample(mean, log_std, generator)
+
+    def deterministic(self, obs: torch.Tensor, n_filters: int | None = None, n_residuals: int | None = None) -> torch.Tensor:
+        """``tanh(sum of means)``: the evaluation action."""
+        return torch.tanh(self.gaussian_params(obs, n_filters, n_residuals)[0])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.deterministic(obs)
+
+    # ------------------------------------------------------------------ critic input, filter loss
+    def filtered_obs(self, obs: torch.Tensor) -> torch.Tensor:
+        """``hats[0] + s^i``: the fully filtered state (what the critic sees in 'filtered' mode)."""
+        _, task = self._split(obs)
+        return torch.cat((self.windows(obs)[0], task), -1)
+
+    def filter_loss(self, obs: torch.Tensor, level_gamma: float = 0.5) -> torch.Tensor:
+        """J_F of the active filter chain on a batch of flat observations."""
+        return filter_loss(self.windows(obs), level_gamma)
+
+    # ------------------------------------------------------------------ parameter groups
+    def base_parameters(self) -> list[nn.Parameter]:
+        return list(self.base.parameters())
+
+    def filter_parameters(self, j: int) -> list[nn.Parameter]:
+        """Parameters of ``filters[j]`` (maps level j+1 into level j)."""
+        return list(self.filters[j].parameters())
+
+    def residual_parameters(self, k: int) -> list[nn.Parameter]:
+        """Parameters of the residual module of level ``k`` (1-based: ``residuals[k-1]``)."""
+        return list(self.residuals[k - 1].parameters())
