@@ -124,6 +124,30 @@ def train(
     }
 
 
+def plot_curve(curve: list[dict], path: str, title: str) -> None:
+    """Evaluation return (and the last finished training episode's return) against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [row["steps"] for row in curve]
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=120)
+    ax.plot(steps, [row["eval_return"] for row in curve], "o-", label="deterministic eval (10 ep.)")
+    ax.plot(
+        steps, [row["train_episode_return"] for row in curve], ".--", label="last train episode"
+    )
+    ax.axhline(-200, color="grey", lw=0.8, ls=":", label="check: -200")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode return")
+    ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="environment steps (>= 1)")
@@ -155,6 +179,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             writer = csv.DictWriter(fh, fieldnames=list(result["curve"][0]))
             writer.writeheader()
             writer.writerows(result["curve"])
+    if args.plot:
+        plot_curve(result["curve"], args.plot, title=f"SAC on {ENV_ID}, seed {args.seed}")
     summary = {k: result[k] for k in ("steps", "eval_return", "wall_s")}
     summary["seed"] = args.seed
     print(json.dumps(summary))

@@ -88,6 +88,20 @@ def test_reset_restores_the_same_start(coarse_env):
     np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
 
 
+def test_state_round_trip_continues_identically(coarse_env):
+    env = coarse_env
+    env.reset(seed=0, options={"goal": -0.2})
+    for _ in range(2):
+        env.step(np.array([0.9, 1.0]))
+    state = env.get_state()
+    after = [env.step(np.array([-0.5, 0.5]))[0]["proprio"].copy() for _ in range(2)]
+    env.reset(seed=1, options={"goal": 0.3})
+    env.step(np.array([0.1, 0.1]))
+    env.set_state(state)
+    again = [env.step(np.array([-0.5, 0.5]))[0]["proprio"].copy() for _ in range(2)]
+    np.testing.assert_array_equal(np.array(after), np.array(again))
+
+
 def test_actions_validated_and_clipped(coarse_env):
     env = coarse_env
     env.reset(seed=0, options={"goal": 0.1})

@@ -84,6 +84,28 @@ def test_rasterisation_kernel_matches_reference_and_area(angle):
     assert np.all(region_wall[:, ~solid[r.slices]] == 0.0)
 
 
+def test_step_region_covers_body_at_both_angles():
+    """The per-step region contains every solid and nozzle node at the old and the new angle
+    (so one pass clears the old mask and writes the new one), and is smaller than the fixed one."""
+    shape = (256, 512)
+    spec = level_spec(shape)
+    p = JetFlowParams()
+    g = body_geometry_lu(
+        shape, spec.dx_m, p.box.length_m, p.box.height_m, p.nozzle_depth_m, p.nozzle_width_m
+    )
+    rng = np.random.default_rng(0)
+    for old in rng.uniform(-math.pi, math.pi, size=12):
+        new = old + rng.uniform(-0.05, 0.05)
+        r = g.step_region(shape, old, new)
+        inside = np.zeros(shape, dtype=bool)
+        inside[r.slices] = True
+        for angle in (old, new):
+            solid, nozzle = rasterise_body_reference(shape, g, angle)
+            assert not np.any((solid | nozzle) & ~inside)
+        full = g.region(shape)
+        assert r.shape[0] * r.shape[1] < full.shape[0] * full.shape[1]
+
+
 @pytest.mark.parametrize("grid", [(32, 64), (64, 128), (100, 200), (250, 500)])
 def test_rasterisation_is_exactly_mirror_symmetric(grid):
     """Mask at -θ equals the mask at θ mirrored about the horizontal line through the pivot

@@ -41,9 +41,9 @@ def _decay_rate(sim: LBM, mode: np.ndarray, total_steps: int, samples: int = 20)
 def test_taylor_green_2d_recovers_viscosity(tau, collision):
     """2D Taylor-Green vortex (Taylor & Green 1937): velocity decays as exp(-2 nu k^2 t).
 
-    64 x 64 nodes, u0 = 0.01 (Re_k = u0 / (nu k) <= 1: the vortex is an exact nonlinear solution
-    anyway). The fitted nu must match (tau - 1/2)/3 within 1 %: the BGK/TRT truncation error of
-    a shear wave is of order (k dx)^2 = 0.01 at this resolution, with a small coefficient.
+    64 x 64 nodes, u0 = 0.01 (the vortex is an exact nonlinear solution). The fitted nu must
+    match (tau - 1/2)/3 within 0.5 %: the BGK/TRT truncation error of a shear wave is of order
+    (k dx)^2 = 0.01 at this resolution with a small coefficient (measured: below 0.1 %).
     """
     n, u0 = 64, 0.01
     nu_lu = (tau - 0.5) / 3.0
@@ -55,7 +55,7 @@ def test_taylor_green_2d_recovers_viscosity(tau, collision):
     sim.initialize(rho=rho, u=u)
     steps = int(round(2.0 / (nu_lu * k2)))  # two e-foldings of the velocity
     rate = _decay_rate(sim, mode, steps)
-    assert rate / k2 == pytest.approx(nu_lu, rel=0.01)
+    assert rate / k2 == pytest.approx(nu_lu, rel=0.005)
 
 
 def test_taylor_green_3d_recovers_viscosity():
@@ -63,8 +63,8 @@ def test_taylor_green_3d_recovers_viscosity():
 
     At Re_k = u0 / (nu k) = 0.1 the vortex decays as exp(-3 nu k^2 t) up to an O(Re_k^2) change
     of rate from the nonlinear transfer to higher modes. The fitted nu must match
-    (tau - 1/2)/3 within 1.5 %: that O(Re_k^2) term (< 0.5 %) plus the O((k dx)^2) truncation
-    error (about 1 % at 32 nodes per wavelength).
+    (tau - 1/2)/3 within 1.5 %: the O((k dx)^2) truncation error at 32 nodes per wavelength,
+    (k dx)^2 = 0.04 (measured: +0.6 %, the same at Re_k = 0.3, so not the nonlinear term).
     """
     n, tau = 32, 0.8
     nu_lu = (tau - 0.5) / 3.0

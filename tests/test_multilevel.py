@@ -17,9 +17,13 @@ from mlprl.rl.obs import ObsLayout
 LAYOUT = ObsLayout(proprio_dim=6, task_dim=2)
 
 
-def _policy(n_levels: int = 3, seed: int = 0, randomize_residuals: bool = False) -> MultiLevelPolicy:
+def _policy(
+    n_levels: int = 3, seed: int = 0, randomize_residuals: bool = False
+) -> MultiLevelPolicy:
     torch.manual_seed(seed)
-    pol = MultiLevelPolicy(LAYOUT, 2, n_levels, hidden_sizes=(16, 16), bottleneck_dim=3, filter_hidden_sizes=(8,))
+    pol = MultiLevelPolicy(
+        LAYOUT, 2, n_levels, hidden_sizes=(16, 16), bottleneck_dim=3, filter_hidden_sizes=(8,)
+    )
     if randomize_residuals:
         with torch.no_grad():
             for res in pol.residuals:
@@ -60,9 +64,12 @@ def test_summed_policy_log_prob_matches_monte_carlo() -> None:
         task = obs[:, LAYOUT.proprio_dim :]
         parts = [pol.base.gaussian_params(torch.cat((hats[0], task), -1))]
         parts += [
-            pol.residuals[k - 1].gaussian_params(torch.cat((hats[k] - hats[k - 1], task), -1)) for k in (1, 2)
+            pol.residuals[k - 1].gaussian_params(torch.cat((hats[k] - hats[k - 1], task), -1))
+            for k in (1, 2)
         ]
-        u = sum(m + ls.exp() * torch.randn(n, 2, generator=gen, dtype=torch.float64) for m, ls in parts)
+        u = sum(
+            m + ls.exp() * torch.randn(n, 2, generator=gen, dtype=torch.float64) for m, ls in parts
+        )
         a_ref = torch.tanh(u)
         # the residuals contribute: the summed distribution differs from the base's
         assert (mean - parts[0][0]).abs().max() > 0.05
@@ -143,7 +150,9 @@ def test_filter_loss_matches_hand_computation_m3() -> None:
     assert torch.equal(hats[1][0], torch.tensor([0.5, 1.0, 1.5], dtype=torch.float64))
     assert torch.equal(hats[0][0], torch.tensor([1.5, 2.0, 2.5], dtype=torch.float64))
     assert float(filter_loss(hats, 0.5)) == 3.875
-    assert float(filter_loss(hats[:1] + hats[1:2], 0.5)) == pytest.approx(3.0)  # one filter: no discount
+    assert float(filter_loss(hats[:1] + hats[1:2], 0.5)) == pytest.approx(
+        3.0
+    )  # one filter: no discount
 
 
 def test_policy_filter_loss_equals_numpy_of_its_chain() -> None:

@@ -20,7 +20,9 @@ LADDER3 = (6, 8, 10)  # radial cells: three cheap levels
 
 
 def _config(level_steps=(60, 40, 40), filter_steps=30, **kw) -> MethodConfig:
-    sac = SACConfig(batch_size=16, hidden_sizes=(16, 16), learning_starts=20, buffer_size=10_000, seed=3)
+    sac = SACConfig(
+        batch_size=16, hidden_sizes=(16, 16), learning_starts=20, buffer_size=10_000, seed=3
+    )
     return MethodConfig(sac=sac, level_steps=level_steps, filter_steps=filter_steps, seed=5, **kw)
 
 
@@ -33,7 +35,9 @@ def _snapshot(method) -> dict[str, torch.Tensor]:
     pol, sac = method.policy, method.learner
     out = {f"policy.{k}": v.detach().clone() for k, v in pol.state_dict().items()}
     out.update({f"critic.{k}": v.detach().clone() for k, v in sac.critic.state_dict().items()})
-    out.update({f"target.{k}": v.detach().clone() for k, v in sac.critic_target.state_dict().items()})
+    out.update(
+        {f"target.{k}": v.detach().clone() for k, v in sac.critic_target.state_dict().items()}
+    )
     out["log_alpha"] = sac.log_alpha.detach().clone()
     return out
 
@@ -42,56 +46,89 @@ def _changed(before: dict, after: dict) -> set[str]:
     return {k for k in before if not torch.equal(before[k], after[k])}
 
 
-def test_stage_plan_events_and_cost_accounting() -> None:
+@pytest.fixture(scope="module")
+def full_run():
+    """One complete 3-level run, recording events, module snapshots, buffer sizes and alpha at
+    every stage start and end (shared by the bookkeeping tests below)."""
+    method, _ = _method()
+    rec = {"events": [], "snaps": {}, "changed": {}, "sizes": {}, "alphas": {}}
+
+    def cb(ev):
+        rec["events"].append(ev)
+        if ev.type == "stage_start":
+            rec["snaps"][ev.stage] = _snapshot(method)
+            rec["sizes"][ev.stage] = method.buffer.size
+        if ev.type == "stage_end":
+            rec["changed"][ev.stage] = _changed(rec["snaps"][ev.stage], _snapshot(method))
+        if ev.type.startswith("stage"):
+            rec["alphas"][(ev.stage, ev.type)] = method.learner.alpha
+
+    method.train(cb)
+    return method, rec
+
+
+def test_stage_plan_events_and_cost_accounting(full_run) -> None:
     """Three levels give base, (filter, residual) x 2 at levels 0, 1, 1, 2, 2; events arrive in
     order; the lattice-update counters equal the toy's exact cost (cells x sub-steps per step)."""
-    method, _ = _method()
+    method, rec = full_run
     assert [(p.kind, p.level, p.steps) for p in method.stage_plan] == [
-        ("base", 0, 60), ("filter", 1, 30), ("residual", 1, 40), ("filter", 2, 30), ("residual", 2, 40)
+        ("base", 0, 60),
+        ("filter", 1, 30),
+        ("residual", 1, 40),
+        ("filter", 2, 30),
+        ("residual", 2, 40),
     ]
-    events = []
-    method.train(lambda ev: events.append(ev))
+    events = rec["events"]
     kinds = [(e.type, e.stage) for e in events if e.type.startswith("stage")]
     assert kinds == [(t, s) for s in range(5) for t in ("stage_start", "stage_end")]
     steps = [e for e in events if e.type == "step"]
     assert [e.global_step for e in steps] == list(range(1, 201))
+    assert [e.level for e in steps] == [0] * 60 + [1] * 70 + [2] * 70
     assert method.global_step == 200 and method.finished
     per_step = [ToyAttitudeEnv(cells=c).lattice_updates_per_step for c in LADDER3]
     want = 60 * per_step[0] + 70 * per_step[1] + 70 * per_step[2]
     assert method.lattice_updates_total == want == sum(e.info["lattice_updates"] for e in steps)
     tl = method.stage_timeline
-    assert [t["lattice_updates"] for t in tl] == [60 * per_step[0], 30 * per_step[1], 40 * per_step[1],
-                                                   30 * per_step[2], 40 * per_step[2]]
-    assert [(t["start_step"], t["end_step"]) for t in tl] == [(0, 60), (60, 90), (90, 130), (130, 160), (160, 200)]
+    assert [t["lattice_updates"] for t in tl] == [
+        60 * per_step[0],
+        30 * per_step[1],
+        40 * per_step[1],
+        30 * per_step[2],
+        40 * per_step[2],
+    ]
+    assert [(t["start_step"], t["end_step"]) for t in tl] == [
+        (0, 60),
+        (60, 90),
+        (90, 130),
+        (130, 160),
+        (160, 200),
+    ]
     assert all(t["end_reason"] == "budget" and t["wall_s"] > 0 for t in tl)
+    episodes = [e for e in events if e.type == "episode"]
+    assert episodes and all(e.episode_length <= 25 for e in episodes)
     assert set(method.policy_variants()) == {"step1", "step2", "step3"}
 
 
-def test_frozen_parameters_unchanged_bit_for_bit() -> None:
+def test_frozen_parameters_unchanged_bit_for_bit(full_run) -> None:
     """Each stage changes exactly the modules it trains (Algorithm 1); everything else is
     bit-for-bit identical from the stage's start to its end.
 
     base: base module, critics, target critics, alpha; filter L: only filters[L-1];
     residual L: residuals[L-1], critics, target critics, alpha.
     """
-    method, _ = _method()
-    snaps: dict[int, dict] = {}
-    changed: dict[int, set[str]] = {}
-
-    def cb(ev):
-        if ev.type == "stage_start":
-            snaps[ev.stage] = _snapshot(method)
-        elif ev.type == "stage_end":
-            changed[ev.stage] = _changed(snaps[ev.stage], _snapshot(method))
-
-    method.train(cb)
+    _, rec = full_run
+    changed = rec["changed"]
 
     def group(names: set[str]) -> set[str]:
         out = set()
         for n in names:
             parts = n.split(".")
             if parts[0] == "policy":
-                out.add(".".join(parts[1:3]) if parts[1] in ("filters", "residuals") else ".".join(parts[1:2]))
+                out.add(
+                    ".".join(parts[1:3])
+                    if parts[1] in ("filters", "residuals")
+                    else ".".join(parts[1:2])
+                )
             else:
                 out.add(parts[0])
         return out
@@ -104,24 +141,35 @@ def test_frozen_parameters_unchanged_bit_for_bit() -> None:
     assert group(changed[4]) == {"residuals.1"} | sac_parts
 
 
-def test_buffer_kept_within_a_resolution_and_cleared_on_a_change() -> None:
+def test_buffer_kept_within_a_resolution_and_cleared_on_a_change(full_run) -> None:
     """At the start of a filter stage (new level) the buffer is empty; at the start of the
     following residual stage (same level) it holds exactly the filter stage's transitions."""
-    method, _ = _method()
-    sizes = {}
-    method.train(lambda ev: sizes.setdefault(ev.stage, method.buffer.size) if ev.type == "stage_start" else None)
-    assert sizes == {0: 0, 1: 0, 2: 30, 3: 0, 4: 30}
+    method, rec = full_run
+    assert rec["sizes"] == {0: 0, 1: 0, 2: 30, 3: 0, 4: 30}
     assert method.buffer.size == 70  # filter + residual stage at the finest level
 
 
-def test_entropy_coefficient_carries_across_stages() -> None:
-    """alpha is not reset at stage starts; it is frozen in a filter stage (only the filter trains)."""
-    method, _ = _method()
-    alphas = {}
-    method.train(lambda ev: alphas.setdefault((ev.stage, ev.type), method.learner.alpha) if ev.type.startswith("stage") else None)
+def test_entropy_coefficient_carries_across_stages(full_run) -> None:
+    """alpha is not reset at stage starts; it is frozen in a filter stage (only the filter
+    trains)."""
+    _, rec = full_run
+    alphas = rec["alphas"]
     assert alphas[(1, "stage_start")] == alphas[(0, "stage_end")] != 1.0
     assert alphas[(1, "stage_end")] == alphas[(1, "stage_start")]
     assert alphas[(2, "stage_start")] == alphas[(1, "stage_end")]
+    assert alphas[(2, "stage_end")] != alphas[(2, "stage_start")]
+
+
+def test_critic_sees_the_filtered_state(full_run) -> None:
+    """In the default 'filtered' mode the critic input is s^1 + s^i (all active filters applied),
+    without gradient to the filters; 'raw' mode feeds the raw observation."""
+    method, _ = full_run
+    obs = torch.randn(4, method.layout.flat_dim)
+    got = method.learner.critic_obs_fn(obs)
+    assert torch.equal(got, method.policy.filtered_obs(obs))
+    assert not torch.equal(got, obs) and not got.requires_grad
+    raw, _ = _method(critic_input="raw")
+    assert raw.learner.critic_obs_fn is None
 
 
 def _stop_at(step: int):
@@ -146,21 +194,27 @@ def test_checkpoint_round_trip_identical_actions_and_next_update(tmp_path) -> No
     assert loaded.learner.alpha == method.learner.alpha
     assert loaded.policy.active == method.policy.active == (1, 1)
     assert loaded.learner.actor_param_names() == method.learner.actor_param_names()
-    np.testing.assert_array_equal(loaded.buffer.obs[: loaded.buffer.size], method.buffer.obs[: method.buffer.size])
+    np.testing.assert_array_equal(
+        loaded.buffer.obs[: loaded.buffer.size], method.buffer.obs[: method.buffer.size]
+    )
     env = facs[1]()
     obs, _ = env.reset(seed=1, options={"goal": 0.3})
     for _ in range(3):
         obs, *_ = env.step(np.array([0.5, 0.2], dtype=np.float32))
         np.testing.assert_array_equal(method.act(obs), loaded.act(obs))
-        np.testing.assert_array_equal(method.act(obs, deterministic=False), loaded.act(obs, deterministic=False))
+        np.testing.assert_array_equal(
+            method.act(obs, deterministic=False), loaded.act(obs, deterministic=False)
+        )
     kw = method._update_kwargs(method.stage_plan[2])
     m1 = method.learner.update(method.buffer.sample(16), **kw)
     m2 = loaded.learner.update(loaded.buffer.sample(16), **kw)
     assert m1 == m2
     a, b = _snapshot(method), _snapshot(loaded)
     assert not _changed(a, b)
-    for o1, o2 in ((method.learner.actor_optimizer, loaded.learner.actor_optimizer),
-                   (method.learner.critic_optimizer, loaded.learner.critic_optimizer)):
+    for o1, o2 in (
+        (method.learner.actor_optimizer, loaded.learner.actor_optimizer),
+        (method.learner.critic_optimizer, loaded.learner.critic_optimizer),
+    ):
         s1, s2 = o1.state_dict()["state"], o2.state_dict()["state"]
         assert s1.keys() == s2.keys()
         for k in s1:
@@ -180,7 +234,13 @@ def test_resume_is_deterministic_and_completes(tmp_path) -> None:
         runs.append(m)
     assert not _changed(_snapshot(runs[0]), _snapshot(runs[1]))
     assert runs[0].lattice_updates_total == runs[1].lattice_updates_total
-    assert [t["kind"] for t in runs[0].stage_timeline] == ["base", "filter", "residual", "filter", "residual"]
+    assert [t["kind"] for t in runs[0].stage_timeline] == [
+        "base",
+        "filter",
+        "residual",
+        "filter",
+        "residual",
+    ]
 
 
 def test_checkpoint_hook_periodic_and_stage_end(tmp_path) -> None:
@@ -215,7 +275,9 @@ def test_plateau_tracker_rule() -> None:
     tr = PlateauTracker(PlateauConfig(window=3, patience=4, min_delta=0.01, min_fraction=0.5))
     for _ in range(3 + 3):
         tr.add(-100.0)
-    assert not tr.fired(stage_step=900, stage_budget=1000)  # first average sets best, 3 without gain
+    assert not tr.fired(
+        stage_step=900, stage_budget=1000
+    )  # first average sets best, 3 without gain
     tr.add(-100.0)
     assert tr.fired(stage_step=900, stage_budget=1000)
     assert not tr.fired(stage_step=400, stage_budget=1000)  # before min_fraction
@@ -233,7 +295,9 @@ def test_invalid_inputs_raise_value_error() -> None:
     with pytest.raises(ValueError, match="name must be one of"):
         make_method("ppo", facs, _config())
     with pytest.raises(ValueError, match="stage_wall_fractions"):
-        make_method("progressive", facs, _config(wall_budget_s=10.0, stage_wall_fractions=(0.5, 0.5)))
+        make_method(
+            "progressive", facs, _config(wall_budget_s=10.0, stage_wall_fractions=(0.5, 0.5))
+        )
     with pytest.raises(ValueError, match="loss_weight"):
         from mlprl.rl.api import FilterConfig
 
@@ -257,12 +321,17 @@ def _evaluate(policy, factory, goals, seed=0) -> float:
 def test_short_progressive_run_improves_over_random() -> None:
     """A short progressive run on the toy task (levels 8 and 16 cells, goal 0.5 rad, 100-step
     episodes; 1500 base + 200 filter + 500 residual steps) beats a uniformly random policy at the
-    finest level by at least 150 in mean return (random: about -900; the run reaches about -550
-    after its base stage, measured over seeds 0-2)."""
+    finest level by at least 150 in mean return. Measured with seeds 0, 1, 2: random -865; after
+    the base stage -634, -639, -534; final (step 3) -388, -493, -397, so the threshold (-715)
+    leaves a margin of more than 200 for seed-to-seed and platform variation."""
     goal = (0.5,)
     facs = make_toy_ladder("tiny", max_episode_steps=100, goals=goal)
     sac = SACConfig(batch_size=64, hidden_sizes=(64, 64), learning_starts=300, seed=0)
-    method = make_method("progressive", facs, MethodConfig(sac=sac, level_steps=(1500, 500), filter_steps=200, seed=0))
+    method = make_method(
+        "progressive",
+        facs,
+        MethodConfig(sac=sac, level_steps=(1500, 500), filter_steps=200, seed=0),
+    )
     method.train()
     rng = np.random.default_rng(0)
     random_ret = _evaluate(lambda o: rng.uniform(-1, 1, 2), facs[-1], goal * 3)

@@ -12,6 +12,7 @@ each is the median over rounds.
 
 from __future__ import annotations
 
+import os
 import platform
 import statistics
 import time
@@ -107,22 +108,42 @@ def make_sb3_step(seed: int = 0) -> Callable[[int], None]:
     return step
 
 
-def _rate(step: Callable[[int], None], seconds: float) -> float:
-    """Updates per second of ``step`` over at least ``seconds`` of wall time."""
-    n, start = 0, time.perf_counter()
+def _rate(step: Callable[[int], None], seconds: float) -> tuple[float, float]:
+    """Updates per wall second and per CPU second of this thread, over >= ``seconds`` of wall time.
+
+    The CPU-time rate counts only the time the thread actually ran, so it is less sensitive to
+    other processes competing for the cores (it still feels shared caches and memory bandwidth).
+    """
+    n, start, cpu_start = 0, time.perf_counter(), time.thread_time()
     while True:
         step(10)
         n += 10
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
-            return n / elapsed
+            cpu = max(time.thread_time() - cpu_start, 1e-9)
+            return n / elapsed, n / cpu
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor() or ''}".strip()
 
 
 def run_sac_bench(threads: int = 1, seconds: float = 5.0, rounds: int = 5) -> dict[str, Any]:
-    """Time both implementations; ``seconds`` of timed updates each, split into ``rounds``.
+    """Time both implementations; ``seconds`` of timed updates each, split into ``rounds``
+    alternating between the two (so that load from other processes hits both alike).
 
-    Returns a JSON-ready dict with ``mlprl_updates_per_s``, ``sb3_updates_per_s``,
-    ``ratio`` (mlprl / sb3), ``threads`` and a description of the setting.
+    Returns a JSON-ready dict: ``mlprl_updates_per_s``, ``sb3_updates_per_s`` (medians over the
+    rounds of wall-clock rates), ``ratio`` (mlprl / sb3), ``threads``, the same three per CPU
+    second of the timing thread (``*_per_cpu_s``, ``ratio_cpu``), the 1-minute load average at
+    the start (a value near or above the core count means the wall numbers are contended),
+    and a description of the setting and machine.
     """
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
@@ -130,25 +151,33 @@ def run_sac_bench(threads: int = 1, seconds: float = 5.0, rounds: int = 5) -> di
         raise ValueError(f"seconds must be > 0, got {seconds}")
     if rounds < 1:
         raise ValueError(f"rounds must be >= 1, got {rounds}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
         steps = {"mlprl": make_mlprl_step(), "sb3": make_sb3_step()}
         for step in steps.values():  # warm-up: allocator, first-call dispatch, Adam state
             step(20)
-        rates: dict[str, list[float]] = {name: [] for name in steps}
+        wall: dict[str, list[float]] = {name: [] for name in steps}
+        cpu: dict[str, list[float]] = {name: [] for name in steps}
         for _ in range(rounds):
             for name, step in steps.items():
-                rates[name].append(_rate(step, seconds / rounds))
+                per_wall, per_cpu = _rate(step, seconds / rounds)
+                wall[name].append(per_wall)
+                cpu[name].append(per_cpu)
     finally:
         torch.set_num_threads(previous_threads)
-    ours = statistics.median(rates["mlprl"])
-    sb3 = statistics.median(rates["sb3"])
+    ours, sb3 = statistics.median(wall["mlprl"]), statistics.median(wall["sb3"])
+    ours_cpu, sb3_cpu = statistics.median(cpu["mlprl"]), statistics.median(cpu["sb3"])
     return {
         "mlprl_updates_per_s": round(ours, 2),
         "sb3_updates_per_s": round(sb3, 2),
         "ratio": round(ours / sb3, 3),
         "threads": threads,
+        "mlprl_updates_per_cpu_s": round(ours_cpu, 2),
+        "sb3_updates_per_cpu_s": round(sb3_cpu, 2),
+        "ratio_cpu": round(ours_cpu / sb3_cpu, 3),
+        "load_average_1min": round(load, 2),
         "rounds": rounds,
         "seconds_per_impl": seconds,
         "setting": (
@@ -156,5 +185,5 @@ def run_sac_bench(threads: int = 1, seconds: float = 5.0, rounds: int = 5) -> di
             f"buffer pre-filled with {PREFILL}"
         ),
         "torch": torch.__version__,
-        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "machine": f"{_cpu_model()}, {os.cpu_count()} logical cores",
     }

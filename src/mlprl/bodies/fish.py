@@ -376,7 +376,8 @@ def surface_markers(skeleton: FishSkeleton, spacing_m: float) -> SurfaceMarkers:
     """Markers about ``spacing_m`` apart on the streamlined surface (see :func:`section_semi_axes`).
 
     Each link is cut into ``round(length / spacing)`` slabs; the middle of each slab carries a
-    ring of markers around the elliptical section (at least 4, about ``spacing_m`` apart); the
+    ring of markers around the elliptical section (an even number >= 4, about ``spacing_m``
+    apart, so that the set is mirror-symmetric about both mid-planes); the
     flat trailing edge of the tail is closed by markers on a square grid of pitch ``spacing_m``.
     A marker's area is its share of the ring's lateral area (or the cap's grid cell).
     """
@@ -393,7 +394,7 @@ def surface_markers(skeleton: FishSkeleton, spacing_m: float) -> SurfaceMarkers:
         half_w, half_h = section_semi_axes(skeleton, s)
         for si, a, b in zip(s, half_w, half_h, strict=True):
             perim = _ellipse_perimeter(float(a), float(b))
-            n_ring = max(4, round(perim / spacing_m))
+            n_ring = max(4, 2 * round(perim / (2 * spacing_m)))  # even: mirror-symmetric
             theta = 2 * np.pi * (np.arange(n_ring) + 0.5) / n_ring
             for t in theta:
                 link_idx.append(k)

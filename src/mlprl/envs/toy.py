@@ -1,4 +1,4 @@
-"""A cheap multi-level attitude task: a jet-steered cylinder in a viscous fluid resolved on a 1-D grid.
+"""A cheap multi-level attitude task: a jet-steered cylinder in a viscous fluid on a 1-D grid.
 
 It has the jet task's observation/action convention and reward terms, so that the multi-level
 method, its baselines and the experiments pipeline can be developed and tested in seconds.
@@ -42,12 +42,14 @@ TOY_LADDER_CELLS: tuple[int, ...] = (16, 32, 64)
 """Radial cells of the default three-level ladder, coarse to fine."""
 
 TOY_LADDERS: dict[str, tuple[int, ...]] = {
+    "default": TOY_LADDER_CELLS,
     "tiny": (8, 16),
     "cpu": TOY_LADDER_CELLS,
     "paper": (16, 64),
 }
-"""Named ladders (radial cells per level, coarse to fine): ``tiny`` for tests, ``cpu`` the default
-three levels, ``paper`` two levels as in the fish experiment of the paper."""
+"""Named ladders (radial cells per level, coarse to fine): ``default`` and ``cpu`` the three
+levels (16, 32, 64), ``tiny`` two cheap levels for tests, ``paper`` two levels (a 4x jump, like
+the two resolutions of the paper's fish experiment)."""
 
 TOY_TASK_GOALS_RAD: tuple[float, ...] = tuple(math.radians(d) for d in range(-50, 51, 5))
 """The 21 goal angles (-50 deg to +50 deg by 5 deg), the same task set as the jet task."""
@@ -84,7 +86,7 @@ class ToyAttitudeParams:
     angular_velocity_scale_rads: float = 2.0
     """Observation divisor of the angular velocity."""
     integral_scale_rad: float = 5.0
-    """Observation divisor of the discounted integral error (it reaches ~1/(1-gamma) = 20 x the error)."""
+    """Observation divisor of the discounted integral error (up to 1/(1-gamma) = 20 x the error)."""
     integral_gamma: float = 0.95
     """Discount of the integral error I_t = gamma * I_{t-1} + e_t (e in rad)."""
     error_bound_rad: float = math.radians(80.0)
@@ -146,7 +148,7 @@ class ToyAttitudeEnv(gym.Env):
     - ``level``: index into ``ladder`` (0 = coarsest), default the finest level.
     - ``cells``: radial cells, overrides ``level`` (any integer >= 4).
     - ``ladder``: a name of ``TOY_LADDERS`` or a tuple of cells per level, coarse to fine
-      (default ``"cpu"`` = ``(16, 32, 64)``).
+      (default ``"default"`` = ``(16, 32, 64)``).
     - ``params``: :class:`ToyAttitudeParams`.
     - ``goals``: goal angles (rad) drawn at reset when no goal option is given.
 
@@ -164,7 +166,7 @@ class ToyAttitudeEnv(gym.Env):
         self,
         level: int | None = None,
         cells: int | None = None,
-        ladder: str | tuple[int, ...] = "cpu",
+        ladder: str | tuple[int, ...] = "default",
         params: ToyAttitudeParams | None = None,
         goals: tuple[float, ...] = TOY_TASK_GOALS_RAD,
     ) -> None:
@@ -174,7 +176,10 @@ class ToyAttitudeEnv(gym.Env):
         self.goals = tuple(float(g) for g in goals)
         bound = self.params.error_bound_rad
         if not self.goals or not all(math.isfinite(g) and abs(g) < bound for g in self.goals):
-            raise ValueError(f"goals must be a non-empty tuple of finite angles with |goal| < {bound:.4f} rad, got {goals}")
+            raise ValueError(
+                f"goals must be a non-empty tuple of finite angles with |goal| < {bound:.4f} rad,"
+                f" got {goals}"
+            )
         if cells is None:
             level = len(ladder) - 1 if level is None else level
             if not 0 <= int(level) < len(ladder):
@@ -303,7 +308,11 @@ class ToyAttitudeEnv(gym.Env):
         error = self._goal - self._angle
         self._integral = p.integral_gamma * self._integral + error
         stable = abs(error) < p.stable_band_rad
-        diverged = not (np.all(np.isfinite(self._u)) and math.isfinite(self._angle) and math.isfinite(self._omega))
+        diverged = not (
+            np.all(np.isfinite(self._u))
+            and math.isfinite(self._angle)
+            and math.isfinite(self._omega)
+        )
         if diverged:  # keep observations finite; the episode ends here
             error = p.error_bound_rad * 2.0
             self._angle, self._omega = self._goal - error, 0.0
@@ -334,7 +343,9 @@ def resolve_ladder(ladder: str | tuple[int, ...]) -> tuple[int, ...]:
     """Cells per level of a ladder name (``TOY_LADDERS``) or of an explicit tuple (each >= 4)."""
     if isinstance(ladder, str):
         if ladder not in TOY_LADDERS:
-            raise ValueError(f"ladder must be one of {sorted(TOY_LADDERS)} or a tuple of cells, got {ladder!r}")
+            raise ValueError(
+                f"ladder must be one of {sorted(TOY_LADDERS)} or a tuple of cells, got {ladder!r}"
+            )
         return TOY_LADDERS[ladder]
     cells = tuple(int(c) for c in ladder)
     if len(cells) < 1 or any(c < 4 for c in cells):
@@ -343,7 +354,7 @@ def resolve_ladder(ladder: str | tuple[int, ...]) -> tuple[int, ...]:
 
 
 def make_toy_ladder(
-    ladder: str | tuple[int, ...] = "cpu",
+    ladder: str | tuple[int, ...] = "default",
     window: int = 8,
     max_episode_steps: int = 200,
     params: ToyAttitudeParams | None = None,

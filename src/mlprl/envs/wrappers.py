@@ -33,12 +33,12 @@ class HistoryWindow(gym.Wrapper):
 
     def __init__(self, env: gym.Env, length: int = 8) -> None:
         super().__init__(env)
-        if not isinstance(length, (int, np.integer)) or length < 1:
+        if isinstance(length, bool) or not isinstance(length, int | np.integer) or length < 1:
             raise ValueError(f"length must be an integer >= 1, got {length!r}")
         space = env.observation_space
         if not isinstance(space, spaces.Dict) or set(space.spaces) != {"proprio", "task"}:
             raise ValueError(
-                "env.observation_space must be Dict(proprio=Box, task=Box), got " f"{space!r}"
+                f"env.observation_space must be Dict(proprio=Box, task=Box), got {space!r}"
             )
         proprio = space["proprio"]
         if not isinstance(proprio, spaces.Box) or len(proprio.shape) != 1:

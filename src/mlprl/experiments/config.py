@@ -476,10 +476,12 @@ def config_reference() -> str:
                 walk(ann, f"{prefix}{name}.")
                 continue
             default = field.get_default(call_default_factory=True)
-            type_name = getattr(ann, "__name__", None) or str(ann).replace("typing.", "")
-            rows.append(
-                f"| `{prefix}{name}` | `{type_name}` | `{default!r}` | {field.description or ''} |"
+            type_name = str(ann).replace("typing.", "") if getattr(ann, "__args__", None) else (
+                getattr(ann, "__name__", None) or str(ann)
             )
+            desc = (field.description or "").replace("|", "\\|").replace("\n", " ")
+            type_name = type_name.replace("|", "\\|")
+            rows.append(f"| `{prefix}{name}` | `{type_name}` | `{default!r}` | {desc} |")
 
     walk(ExperimentConfig, "")
     return "\n".join(rows)

@@ -391,8 +391,8 @@ def run_demo(
         f"Jobs ran as {len(plan['lanes'])} concurrent process(es) with one thread each: lanes "
         + "; ".join(" then ".join(lane) for lane in plan["lanes"]),
         "Measured before training: "
-        + ", ".join(f"L{x['level']} {1e3 * x['step_s']:.1f} ms/control step" for x in lv)
-        + f"; SAC update {1e3 * costs['update_s']:.1f} ms (batch {cfg.sac.batch_size}, "
+        + ", ".join(f"L{x['level']} {1e3 * x['step_s']:.3g} ms/control step" for x in lv)
+        + f"; SAC update {1e3 * costs['update_s']:.3g} ms (batch {cfg.sac.batch_size}, "
         f"hidden {cfg.sac.hidden_sizes})",
     ]
     order = [m for m in demo.methods if m in run_dirs]

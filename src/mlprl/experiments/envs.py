@@ -206,7 +206,12 @@ def make_env(
         make_args["max_episode_steps"] = env.max_episode_steps
     try:
         inner = gym.make(plan.family.env_id, **make_args, **kwargs)
-    except gym.error.Error as exc:
+    except ModuleNotFoundError as exc:
+        raise EnvUnavailable(
+            f"environment {plan.family.env_id} is not available in this installation "
+            f"({exc}); choose another env.id, e.g. mlprl/ToyAttitude-v0"
+        ) from None
+    except (gym.error.Error, TypeError) as exc:
         raise EnvUnavailable(f"cannot make {plan.family.env_id} with {kwargs}: {exc}") from None
     return HistoryWindow(inner, length=env.history_length)
 

@@ -115,6 +115,9 @@ def method_config(cfg: ExperimentConfig, n_levels: int, plan_of) -> object:
     import dataclasses
 
     base = _base_config(cfg, n_levels)
+    sch = cfg.schedule
+    if cfg.method == "pid" or (sch.level_seconds is None and sch.sac_seconds is None):
+        return base  # step budgets (and perhaps the total wall cap) only: no plan needed
     seconds = stage_seconds(cfg, plan_of(base))
     if seconds is None:
         return base

@@ -34,7 +34,7 @@ class ProgressView:
 
             self._progress = Progress(
                 TextColumn("[bold]{task.description}"),
-                BarColumn(),
+                BarColumn(bar_width=20),
                 TextColumn("{task.fields[info]}"),
                 TimeElapsedColumn(),
                 TextColumn("ETA"),
@@ -58,8 +58,8 @@ class ProgressView:
         """Refresh the bar (``done`` in steps or seconds); quiet mode prints every ~10 s."""
         ret = state.get("recent_return")
         info = (
-            f"stage {state['stage']} {state['kind']} L{state['level']} | "
-            f"step {state['step']} | ep {state['episodes']} | "
+            f"stage {state['stage']} {state['kind']} L{state['level']} "
+            f"step {state['step']} ep {state['episodes']} "
             f"ret {'-' if ret is None else f'{ret:.1f}'}"
         )
         if self._progress is not None:

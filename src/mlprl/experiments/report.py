@@ -94,11 +94,16 @@ def group_runs(records: Sequence[RunRecord]) -> dict[str, list[RunRecord]]:
     return groups
 
 
-def fmt_stat(values: Sequence[float | None], digits: int = 3, sci: bool = False) -> str:
-    """``mean`` (one value) or ``mean ± h`` (95% t interval); ``-`` when missing."""
+def fmt_stat(
+    values: Sequence[float | None], digits: int = 3, sci: bool = False, integer: bool = False
+) -> str:
+    """``mean`` (one value; an integer as such with ``integer``) or ``mean ± h`` (95% t
+    interval); ``-`` when missing."""
     vals = [float(v) for v in values if v is not None]
     if not vals:
         return "-"
+    if len(vals) == 1 and integer and float(vals[0]).is_integer():
+        return str(int(vals[0]))
     mean, half = mean_ci95(vals)
     f = (lambda v: f"{v:.{digits}e}") if sci else (lambda v: f"{v:.{digits}f}")
     return f(mean) if half is None else f"{f(mean)} ± {f(half)}"
@@ -132,7 +137,7 @@ def table_ii(groups: dict[str, list[RunRecord]]) -> tuple[list[str], list[dict[s
         rows.append(row)
         lines.append(
             f"| {label} | {len(recs)} | {fmt_stat(row['avg_reward_per_step'])} | "
-            f"{fmt_stat(row['pre_exits'], 1)} | {fmt_stat(row['stable_duration'], 1)} | "
+            f"{fmt_stat(row['pre_exits'], 1, integer=True)} | {fmt_stat(row['stable_duration'], 1)} | "
             f"{fmt_stat(row['success_ratio'], 2)} | {fmt_stat(row['train_wall_s'], 1)} | "
             f"{fmt_stat(row['lattice_updates'], 2, sci=True)} |"
         )
@@ -168,7 +173,7 @@ def table_iii(groups: dict[str, list[RunRecord]]) -> tuple[list[str], list[dict[
             }
             rows.append(row)
             lines.append(
-                f"| {name} | {fmt_stat(row['avg_reward_per_step'])} | {fmt_stat(row['pre_exits'], 1)} | "
+                f"| {name} | {fmt_stat(row['avg_reward_per_step'])} | {fmt_stat(row['pre_exits'], 1, integer=True)} | "
                 f"{fmt_stat(row['stable_duration'], 1)} | {fmt_stat(row['success_ratio'], 2)} |"
             )
         lines.append("")
@@ -196,7 +201,7 @@ def cost_table(groups: dict[str, list[RunRecord]]) -> tuple[list[str], list[dict
             rows.append({"group": label, "level": lvl, "label": per[0]["label"], "steps": steps,
                          "sim_s": sim, "other_s": other, "lattice_updates": lat})
             lines.append(
-                f"| {label} | {per[0]['label']} | {steps:.0f} | {sim:.1f} | {other:.1f} | "
+                f"| {label} | {per[0]['label']} | {steps:.0f} | {sim:.3g} | {other:.3g} | "
                 f"{100 * share:.0f}% | {1e3 * sim / steps:.2f} | {lat:.3e} |"
             )
     return lines, rows

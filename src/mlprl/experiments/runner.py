@@ -221,7 +221,9 @@ class TrainingRun:
             "metric_rows_dropped": dropped,
         }
         history = read_json(run_dir / "run.json").get("resumes", []) if (run_dir / "run.json").is_file() else []
-        run._resumes = [*history, dict(run.resumed_from, at=time.time())]
+        run._resumes = [
+            *history, dict(run.resumed_from, at=time.time(), machine=machine_info()["host"])
+        ]
         return run
 
     # ------------------------------------------------------------------ clocks
@@ -410,7 +412,7 @@ class TrainingRun:
         self._last_log_step = resume_step
         self._steps_at_seg = resume_step
         self._wall_at_seg = self.train_wall_s()
-        title = f"{self.config.method} on {self.config.env.id} [{self.plan.ladder}]"
+        title = f"{self.config.method} {self.family.name}/{self.plan.ladder}"
         self._view = ProgressView(self.quiet, self._total, self._by_time, title)
         if self.resumed_from is not None:
             self._say(
@@ -423,13 +425,16 @@ class TrainingRun:
         self._write_run_json("running")
         old_handlers = _install_stop_handlers(self)
         status = "finished"
+        was_finished = bool(self.method.finished)
         try:
-            if not self.method.finished:
+            if not was_finished:
                 self.method.train(self._callback)
             if self._stop and not self.method.finished:
                 status = "interrupted"
                 self.checkpoint("periodic")
                 self._say(f"stopped at step {self.method.global_step}; resume with: mlprl train --resume {self.run_dir}")
+            elif was_finished and (self.run_dir / "eval" / "final.json").is_file():
+                self._say("the run had already finished; nothing to do")
             else:
                 self.checkpoint("final")
                 if final_eval:

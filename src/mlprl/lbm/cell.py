@@ -1,10 +1,10 @@
 """Per-cell (scalar) LBM formulas shared by the CPU row kernels and the CUDA per-thread kernels.
 
 Every function is ``numba.njit(inline="always")`` and works on scalars only, so that numba compiles
-it for the CPU (inlined into the vectorised row loops of :mod:`mlprl.lbm.kernels_cpu`) and for the
-CUDA target (called from the kernels of :mod:`mlprl.lbm.kernels_cuda`, which numba-cuda compiles as
-device functions). Constants arrive as arguments in the storage dtype so that float32 kernels do
-not promote to float64.
+it for the CPU (:mod:`mlprl.lbm.kernels_cpu`) and for the CUDA target (numba-cuda compiles njit
+functions called from kernels as device functions). The collision itself is emitted per lattice by
+:mod:`mlprl.lbm.codegen` as unrolled cell functions of the same kind. Constants arrive as arguments
+in the storage dtype so that float32 kernels do not promote to float64.
 
 Formulas (lattice units, ``cs2 = 1/3``):
 
@@ -19,8 +19,6 @@ Formulas (lattice units, ``cs2 = 1/3``):
 
 from __future__ import annotations
 
-import math
-
 from numba import njit
 
 
@@ -28,14 +26,6 @@ from numba import njit
 def feq_scalar(w_i, rho, cu, usq, one, k3, k45, k15):
     """Second-order equilibrium of one population."""
     return w_i * rho * (one + k3 * cu + k45 * cu * cu - k15 * usq)
-
-
-@njit(inline="always", cache=True, error_model="numpy")
-def guo_source(w_i, cx, cy, cz, ux, uy, uz, fx, fy, fz, cu, pref, k3, k9):
-    """Guo forcing term ``S_i`` without the ``(1 - omega/2)`` factor times ``pref``."""
-    cf = cx * fx + cy * fy + cz * fz
-    uf = ux * fx + uy * fy + uz * fz
-    return pref * w_i * (k3 * (cf - uf) + k9 * cu * cf)
 
 
 @njit(inline="always", cache=True, error_model="numpy")
@@ -48,10 +38,3 @@ def moving_bounce_back(f_opp, w_i, rho, cu_wall, k6):
 def anti_bounce_back(f_opp, w_i, rho_out, cu, usq, one, k45, k15, two):
     """Population entering through a fixed-density (pressure) face."""
     return -f_opp + two * w_i * rho_out * (one + k45 * cu * cu - k15 * usq)
-
-
-@njit(inline="always", cache=True, error_model="numpy")
-def smagorinsky_omega(tau0, pi_norm, rho, smag_coef, half, one):
-    """Effective relaxation rate ``1 / tau_eff``; ``smag_coef = 18 sqrt(2) C^2``."""
-    tau_eff = half * (tau0 + math.sqrt(tau0 * tau0 + smag_coef * pi_norm / rho))
-    return one / tau_eff

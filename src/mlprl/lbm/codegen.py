@@ -240,34 +240,31 @@ def kernel_source(name: str, model: str) -> str:
           "                for z in range(1, nz - 1):",
           f"                    o = {cell}({loads('z - 1', 'z + 1')}, k)",
           store.replace("                d", "                    d"),
-          "            for e in range(2 if nz > 1 else 1):",
-          "                z = 0 if e == 0 else nz - 1",
-          "                zm = z - 1",
-          "                if zm < 0:",
-          "                    zm = nz - 1 if pz else 0",
-          "                zp = z + 1",
-          "                if zp >= nz:",
-          "                    zp = 0 if pz else nz - 1",
-          "                if has_force:",
-          f"                    o = {cell}_f({loads('zm', 'zp')}, g0[z], g1[z], g2[z], k)",
-          "                else:",
-          f"                    o = {cell}({loads('zm', 'zp')}, k)",
-          store,
-          "            if rowflag[b, x, y] != 0:",
-          "                for z in range(nz):",
+          "            special = rowflag[b, x, y] != 0",
+          "            nscan = nz if special else (2 if nz > 1 else 1)",
+          "            for e in range(nscan):",
+          "                if special:",
+          "                    z = e",
           "                    t = ntype[b, x, y, z]",
-          "                    if t == NEAR:",
-          "                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,",
-          "                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)",
-          "                        if has_force:",
-          f"                            o = {cell}_f({', '.join(f'tmp[{i}, 0]' for i in range(q))},",
-          "                                g0[z], g1[z], g2[z], k)",
-          "                        else:",
-          f"                            o = {cell}({', '.join(f'tmp[{i}, 0]' for i in range(q))}, k)"]
-    L += [f"                        d{i}[z] = o[{i}]" for i in range(q)]
-    L += ["                    elif t == SOLID:",
-          f"                        for i in range({q}):",
-          "                            fn[b, i, x, y, z] = fo[b, i, x, y, z]"]
+          "                else:",
+          "                    z = 0 if e == 0 else nz - 1",
+          "                    t = FLUID",
+          "                if t == SOLID:",
+          f"                    for i in range({q}):",
+          "                        fn[b, i, x, y, z] = fo[b, i, x, y, z]",
+          "                    continue",
+          "                if t == FLUID and 0 < z < nz - 1:",
+          "                    continue",
+          "                if t == NEAR:",
+          "                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,",
+          "                             fu_z, face_rho, ci, cf, w, opp, prm)",
+          "                else:",
+          "                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)",
+          "                fxv = g0[z] if has_force else zero",
+          "                fyv = g1[z] if has_force else zero",
+          "                fzv = g2[z] if has_force else zero",
+          f"                o = {cell}_f({', '.join(f'tmp[{i}, 0]' for i in range(q))}, fxv, fyv, fzv, k)",
+          store]
     return "\n".join(L) + "\n"
 
 
@@ -284,6 +281,7 @@ import numpy as np
 from numba import njit, prange
 
 from .codes import (
+    FLUID,
     NEAR,
     P_CS2,
     P_D3,
@@ -302,7 +300,7 @@ from .codes import (
     PERIODIC,
     SOLID,
 )
-from .kernels_cpu import fix_node
+from .kernels_cpu import fix_node, gather_node
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
 _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")

@@ -1,16 +1,17 @@
-"""Numba CPU kernels: fused pull stream-collide over contiguous rows, plus the small helpers.
+"""Numba CPU helpers of the fused kernels: boundary link rules, guard, moments, bodies.
 
 Layout: populations ``f[b, i, x, y, z]`` (batch, population, 3-D view; 2-D grids are viewed as
-``(nx, 1, ny)``), the last axis contiguous. One step of :func:`fused_step`, for every row
-``(b, x, y)`` in parallel (``prange`` over chunks of rows):
+``(nx, 1, ny)``), the last axis contiguous. The fused step itself is generated per lattice and
+collision (:mod:`mlprl.lbm.codegen` -> :mod:`mlprl.lbm.kernels_generated`); for every row
+``(b, x, y)`` in parallel (``prange`` over chunks of rows) it
 
-1. gather: ``tmp[i, z] = f_old[b, i, x - cx, y - cy, z - cz]`` (periodic wrap, clamped otherwise),
-   a shifted contiguous copy per population that the compiler vectorises;
-2. fix-up (only rows holding a non-plain node): links whose source is solid or outside a
-   non-periodic face are replaced by the boundary rule (:mod:`mlprl.lbm.cell`);
-3. collide the row (BGK, TRT or regularised BGK + Smagorinsky, Guo forcing) with the loops over
-   ``z`` innermost so that they vectorise, and write ``f_new[b, :, x, y, :]``;
-4. solid nodes keep their populations (they are never read by fluid nodes).
+1. pulls and collides the interior of the row, ``f_new[i, x, y, z] = C(f_old[i, x - c_i])``,
+   in one loop over ``z`` that LLVM vectorises (source rows wrap on periodic axes, are clamped
+   otherwise);
+2. redoes the row's two end nodes and, in rows holding a non-plain node, every NEAR node on the
+   scalar path: :func:`gather_node` or :func:`fix_node` (links whose source is solid or outside a
+   non-periodic face get the boundary rule of :mod:`mlprl.lbm.cell`), then the same cell function;
+3. leaves solid nodes' populations unchanged (they are never read by fluid nodes).
 
 The same link rules are written, vectorised, in :mod:`mlprl.lbm.reference` (the test oracle) and,
 per thread, in :mod:`mlprl.lbm.kernels_cuda`.
@@ -23,209 +24,25 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .cell import anti_bounce_back, feq_scalar, guo_source, moving_bounce_back, smagorinsky_omega
+from .cell import anti_bounce_back, feq_scalar, moving_bounce_back
 from .codes import (
-    BGK,
     FLUID,
     NEAR,
-    P_CS2,
-    P_D3,
-    P_HALF,
     P_K3,
     P_K6,
-    P_K9,
     P_K15,
     P_K45,
-    P_OMEGA,
-    P_OMEGA_MINUS,
     P_ONE,
-    P_SMAG,
-    P_TAU,
     P_TWO,
     PERIODIC,
     PRESSURE,
     SOLID,
-    TRT,
     UNCOVERED,
     VELOCITY,
     WALL,
 )
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
-
-
-@njit(**_OPTS)
-def _collide_row(tmp, fn, b, x, y, n, cf, w, opp, model, prm, scr, force, has_force):
-    """Collide the gathered populations ``tmp[:, :n]`` of row (b, x, y) into ``fn``."""
-    q = tmp.shape[0]
-    one = prm[P_ONE]
-    k3 = prm[P_K3]
-    k45 = prm[P_K45]
-    k15 = prm[P_K15]
-    k9 = prm[P_K9]
-    half = prm[P_HALF]
-    cs2 = prm[P_CS2]
-    rho = scr[0]
-    ux = scr[1]
-    uy = scr[2]
-    uz = scr[3]
-    usq = scr[4]
-    om = scr[5]
-    fb, fx_, fy_ = (b, x, y) if has_force else (0, 0, 0)
-    fr0 = force[fb, 0, fx_, fy_]
-    fr1 = force[fb, 1, fx_, fy_]
-    fr2 = force[fb, 2, fx_, fy_]
-    for z in range(n):
-        rho[z] = 0
-        ux[z] = 0
-        uy[z] = 0
-        uz[z] = 0
-    for i in range(q):
-        cx = cf[i, 0]
-        cy = cf[i, 1]
-        cz = cf[i, 2]
-        t = tmp[i]
-        for z in range(n):
-            v = t[z]
-            rho[z] += v
-            ux[z] += cx * v
-            uy[z] += cy * v
-            uz[z] += cz * v
-    if has_force:
-        for z in range(n):
-            inv = one / rho[z]
-            ux[z] = (ux[z] + half * fr0[z]) * inv
-            uy[z] = (uy[z] + half * fr1[z]) * inv
-            uz[z] = (uz[z] + half * fr2[z]) * inv
-    else:
-        for z in range(n):
-            inv = one / rho[z]
-            ux[z] *= inv
-            uy[z] *= inv
-            uz[z] *= inv
-    for z in range(n):
-        usq[z] = ux[z] * ux[z] + uy[z] * uy[z] + uz[z] * uz[z]
-
-    if model == BGK:
-        omega = prm[P_OMEGA]
-        pref = one - half * omega
-        for i in range(q):
-            cx = cf[i, 0]
-            cy = cf[i, 1]
-            cz = cf[i, 2]
-            wi = w[i]
-            t = tmp[i]
-            o = fn[b, i, x, y]
-            if has_force:
-                for z in range(n):
-                    cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
-                    feq = feq_scalar(wi, rho[z], cu, usq[z], one, k3, k45, k15)
-                    src = guo_source(wi, cx, cy, cz, ux[z], uy[z], uz[z], fr0[z], fr1[z],
-                                     fr2[z], cu, pref, k3, k9)
-                    o[z] = t[z] + omega * (feq - t[z]) + src
-            else:
-                for z in range(n):
-                    cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
-                    feq = feq_scalar(wi, rho[z], cu, usq[z], one, k3, k45, k15)
-                    o[z] = t[z] + omega * (feq - t[z])
-    elif model == TRT:
-        omp = prm[P_OMEGA]
-        omm = prm[P_OMEGA_MINUS]
-        pref_p = one - half * omp
-        pref_m = one - half * omm
-        for i in range(q):
-            cx = cf[i, 0]
-            cy = cf[i, 1]
-            cz = cf[i, 2]
-            wi = w[i]
-            ti = tmp[i]
-            tj = tmp[opp[i]]
-            o = fn[b, i, x, y]
-            for z in range(n):
-                cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
-                fp = half * (ti[z] + tj[z])
-                fm = half * (ti[z] - tj[z])
-                feqp = wi * rho[z] * (one + k45 * cu * cu - k15 * usq[z])
-                feqm = wi * rho[z] * k3 * cu
-                o[z] = ti[z] - omp * (fp - feqp) - omm * (fm - feqm)
-            if has_force:
-                for z in range(n):
-                    cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
-                    cfz = cx * fr0[z] + cy * fr1[z] + cz * fr2[z]
-                    ufz = ux[z] * fr0[z] + uy[z] * fr1[z] + uz[z] * fr2[z]
-                    o[z] += wi * (pref_p * (k9 * cu * cfz - k3 * ufz) + pref_m * k3 * cfz)
-    else:  # RBGK_SMAGORINSKY
-        tau0 = prm[P_TAU]
-        smag = prm[P_SMAG]
-        d3 = prm[P_D3]
-        pxx = scr[6]
-        pyy = scr[7]
-        pzz = scr[8]
-        pxy = scr[9]
-        pxz = scr[10]
-        pyz = scr[11]
-        for z in range(n):
-            pxx[z] = 0
-            pyy[z] = 0
-            pzz[z] = 0
-            pxy[z] = 0
-            pxz[z] = 0
-            pyz[z] = 0
-        for i in range(q):
-            cx = cf[i, 0]
-            cy = cf[i, 1]
-            cz = cf[i, 2]
-            cxx = cx * cx
-            cyy = cy * cy
-            czz = cz * cz
-            cxy = cx * cy
-            cxz = cx * cz
-            cyz = cy * cz
-            t = tmp[i]
-            for z in range(n):
-                v = t[z]
-                pxx[z] += cxx * v
-                pyy[z] += cyy * v
-                pzz[z] += czz * v
-                pxy[z] += cxy * v
-                pxz[z] += cxz * v
-                pyz[z] += cyz * v
-        for z in range(n):
-            r = rho[z]
-            pxx[z] -= r * (ux[z] * ux[z] + cs2)
-            pyy[z] -= r * (uy[z] * uy[z] + cs2)
-            pzz[z] -= r * (uz[z] * uz[z] + cs2)
-            pxy[z] -= r * ux[z] * uy[z]
-            pxz[z] -= r * ux[z] * uz[z]
-            pyz[z] -= r * uy[z] * uz[z]
-            pyy[z] *= d3  # 2-D grids: the viewed y axis is not a dimension
-            norm = math.sqrt(pxx[z] * pxx[z] + pyy[z] * pyy[z] + pzz[z] * pzz[z]
-                             + 2 * (pxy[z] * pxy[z] + pxz[z] * pxz[z] + pyz[z] * pyz[z]))
-            om[z] = smagorinsky_omega(tau0, norm, r, smag, half, one)
-        for i in range(q):
-            cx = cf[i, 0]
-            cy = cf[i, 1]
-            cz = cf[i, 2]
-            cxx = cx * cx - cs2
-            cyy = cy * cy - cs2
-            czz = cz * cz - cs2
-            cxy = 2 * cx * cy
-            cxz = 2 * cx * cz
-            cyz = 2 * cy * cz
-            wi = w[i]
-            o = fn[b, i, x, y]
-            for z in range(n):
-                cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
-                feq = feq_scalar(wi, rho[z], cu, usq[z], one, k3, k45, k15)
-                f1 = wi * k45 * (cxx * pxx[z] + cyy * pyy[z] + czz * pzz[z] + cxy * pxy[z]
-                                 + cxz * pxz[z] + cyz * pyz[z])
-                o[z] = feq + (one - om[z]) * f1
-            if has_force:
-                for z in range(n):
-                    cu = cx * ux[z] + cy * uy[z] + cz * uz[z]
-                    cfz = cx * fr0[z] + cy * fr1[z] + cz * fr2[z]
-                    ufz = ux[z] * fr0[z] + uy[z] * fr1[z] + uz[z] * fr2[z]
-                    o[z] += wi * ((one - half * om[z]) * (k9 * cu * cfz - k3 * ufz) + half * k3 * cfz)
 
 
 @njit(inline="always", cache=True, error_model="numpy")
@@ -336,65 +153,29 @@ def fix_node(fo, tmp, zcol, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu
             tmp[i, zcol] = fo[b, i, sx, sy, sz]
 
 
-@njit(parallel=True, **_OPTS)
-def fused_step(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho, force,
-               has_force, ci, cf, w, opp, model, prm, nchunks):
-    """One fused pull stream-collide step ``fo -> fn`` for every batch member (see module doc)."""
-    nb = fo.shape[0]
-    q = fo.shape[1]
+@njit(**_OPTS)
+def gather_node(fo, tmp, b, x, y, z, ci, px, py, pz):
+    """Plain pull gather of one node into ``tmp[:, 0]`` (periodic wrap, clamped otherwise)."""
     nx = fo.shape[2]
     ny = fo.shape[3]
     nz = fo.shape[4]
-    px = face_kind[0] == PERIODIC
-    py = face_kind[2] == PERIODIC
-    pz = face_kind[4] == PERIODIC
-    nrows = nb * nx * ny
-    for ch in prange(nchunks):
-        tmp = np.empty((q, nz), dtype=fo.dtype)
-        scr = np.empty((12, nz), dtype=fo.dtype)
-        r0 = ch * nrows // nchunks
-        r1 = (ch + 1) * nrows // nchunks
-        for r in range(r0, r1):
-            b = r // (nx * ny)
-            x = (r // ny) % nx
-            y = r % ny
-            for i in range(q):
-                xs = x - ci[i, 0]
-                ys = y - ci[i, 1]
-                if xs < 0:
-                    xs = xs + nx if px else 0
-                elif xs >= nx:
-                    xs = xs - nx if px else nx - 1
-                if ys < 0:
-                    ys = ys + ny if py else 0
-                elif ys >= ny:
-                    ys = ys - ny if py else ny - 1
-                src = fo[b, i, xs, ys]
-                dst = tmp[i]
-                cz = ci[i, 2]
-                if cz == 0:
-                    for z in range(nz):
-                        dst[z] = src[z]
-                elif cz == 1:
-                    for z in range(1, nz):
-                        dst[z] = src[z - 1]
-                    dst[0] = src[nz - 1] if pz else src[0]
-                else:
-                    for z in range(nz - 1):
-                        dst[z] = src[z + 1]
-                    dst[nz - 1] = src[0] if pz else src[nz - 1]
-            special = rowflag[b, x, y] != 0
-            if special:
-                for z in range(nz):
-                    if ntype[b, x, y, z] == NEAR:
-                        fix_node(fo, tmp, z, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                                  fu_z, face_rho, ci, cf, w, opp, prm)
-            _collide_row(tmp, fn, b, x, y, nz, cf, w, opp, model, prm, scr, force, has_force)
-            if special:
-                for z in range(nz):
-                    if ntype[b, x, y, z] == SOLID:
-                        for i in range(q):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+    for i in range(ci.shape[0]):
+        sx = x - ci[i, 0]
+        sy = y - ci[i, 1]
+        sz = z - ci[i, 2]
+        if sx < 0:
+            sx = sx + nx if px else 0
+        elif sx >= nx:
+            sx = sx - nx if px else nx - 1
+        if sy < 0:
+            sy = sy + ny if py else 0
+        elif sy >= ny:
+            sy = sy - ny if py else ny - 1
+        if sz < 0:
+            sz = sz + nz if pz else 0
+        elif sz >= nz:
+            sz = sz - nz if pz else nz - 1
+        tmp[i, 0] = fo[b, i, sx, sy, sz]
 
 
 @njit(parallel=True, **_OPTS)

@@ -11,6 +11,7 @@ import numpy as np
 from numba import njit, prange
 
 from .codes import (
+    FLUID,
     NEAR,
     P_CS2,
     P_D3,
@@ -29,7 +30,7 @@ from .codes import (
     PERIODIC,
     SOLID,
 )
-from .kernels_cpu import fix_node
+from .kernels_cpu import fix_node, gather_node
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
 _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
@@ -214,18 +215,30 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d2q9_bgk_f(s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d2q9_bgk(s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(9):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d2q9_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -235,29 +248,6 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                 d6[z] = o[6]
                 d7[z] = o[7]
                 d8[z] = o[8]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d2q9_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d2q9_bgk(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                    elif t == SOLID:
-                        for i in range(9):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -464,18 +454,30 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d2q9_trt_f(s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d2q9_trt(s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(9):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d2q9_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -485,29 +487,6 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                 d6[z] = o[6]
                 d7[z] = o[7]
                 d8[z] = o[8]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d2q9_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d2q9_trt(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                    elif t == SOLID:
-                        for i in range(9):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -703,18 +682,30 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d2q9_rbgk_smagorinsky_f(s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d2q9_rbgk_smagorinsky(s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(9):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d2q9_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -724,29 +715,6 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                 d6[z] = o[6]
                 d7[z] = o[7]
                 d8[z] = o[8]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d2q9_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d2q9_rbgk_smagorinsky(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                    elif t == SOLID:
-                        for i in range(9):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -1042,18 +1010,30 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d16[z] = o[16]
                     d17[z] = o[17]
                     d18[z] = o[18]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d3q19_bgk_f(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d3q19_bgk(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(19):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d3q19_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -1073,39 +1053,6 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 d16[z] = o[16]
                 d17[z] = o[17]
                 d18[z] = o[18]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d3q19_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d3q19_bgk(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                    elif t == SOLID:
-                        for i in range(19):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -1456,18 +1403,30 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d16[z] = o[16]
                     d17[z] = o[17]
                     d18[z] = o[18]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d3q19_trt_f(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d3q19_trt(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(19):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d3q19_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -1487,39 +1446,6 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 d16[z] = o[16]
                 d17[z] = o[17]
                 d18[z] = o[18]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d3q19_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d3q19_trt(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                    elif t == SOLID:
-                        for i in range(19):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -1835,18 +1761,30 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                     d16[z] = o[16]
                     d17[z] = o[17]
                     d18[z] = o[18]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d3q19_rbgk_smagorinsky_f(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d3q19_rbgk_smagorinsky(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(19):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d3q19_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -1866,39 +1804,6 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                 d16[z] = o[16]
                 d17[z] = o[17]
                 d18[z] = o[18]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d3q19_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d3q19_rbgk_smagorinsky(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                    elif t == SOLID:
-                        for i in range(19):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -2282,18 +2187,30 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d24[z] = o[24]
                     d25[z] = o[25]
                     d26[z] = o[26]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d3q27_bgk_f(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d3q27_bgk(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(27):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d3q27_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -2321,47 +2238,6 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 d24[z] = o[24]
                 d25[z] = o[25]
                 d26[z] = o[26]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d3q27_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d3q27_bgk(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                        d19[z] = o[19]
-                        d20[z] = o[20]
-                        d21[z] = o[21]
-                        d22[z] = o[22]
-                        d23[z] = o[23]
-                        d24[z] = o[24]
-                        d25[z] = o[25]
-                        d26[z] = o[26]
-                    elif t == SOLID:
-                        for i in range(27):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -2824,18 +2700,30 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d24[z] = o[24]
                     d25[z] = o[25]
                     d26[z] = o[26]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d3q27_trt_f(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d3q27_trt(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(27):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d3q27_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -2863,47 +2751,6 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 d24[z] = o[24]
                 d25[z] = o[25]
                 d26[z] = o[26]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d3q27_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d3q27_trt(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                        d19[z] = o[19]
-                        d20[z] = o[20]
-                        d21[z] = o[21]
-                        d22[z] = o[22]
-                        d23[z] = o[23]
-                        d24[z] = o[24]
-                        d25[z] = o[25]
-                        d26[z] = o[26]
-                    elif t == SOLID:
-                        for i in range(27):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -3307,18 +3154,30 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                     d24[z] = o[24]
                     d25[z] = o[25]
                     d26[z] = o[26]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                zm = z - 1
-                if zm < 0:
-                    zm = nz - 1 if pz else 0
-                zp = z + 1
-                if zp >= nz:
-                    zp = 0 if pz else nz - 1
-                if has_force:
-                    o = cell_d3q27_rbgk_smagorinsky_f(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp], g0[z], g1[z], g2[z], k)
+            special = rowflag[b, x, y] != 0
+            nscan = nz if special else (2 if nz > 1 else 1)
+            for e in range(nscan):
+                if special:
+                    z = e
+                    t = ntype[b, x, y, z]
                 else:
-                    o = cell_d3q27_rbgk_smagorinsky(s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp], k)
+                    z = 0 if e == 0 else nz - 1
+                    t = FLUID
+                if t == SOLID:
+                    for i in range(27):
+                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
+                    continue
+                if t == FLUID and 0 < z < nz - 1:
+                    continue
+                if t == NEAR:
+                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
+                             fu_z, face_rho, ci, cf, w, opp, prm)
+                else:
+                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+                fxv = g0[z] if has_force else zero
+                fyv = g1[z] if has_force else zero
+                fzv = g2[z] if has_force else zero
+                o = cell_d3q27_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -3346,47 +3205,6 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                 d24[z] = o[24]
                 d25[z] = o[25]
                 d26[z] = o[26]
-            if rowflag[b, x, y] != 0:
-                for z in range(nz):
-                    t = ntype[b, x, y, z]
-                    if t == NEAR:
-                        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x,
-                                 fu_y, fu_z, face_rho, ci, cf, w, opp, prm)
-                        if has_force:
-                            o = cell_d3q27_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],
-                                g0[z], g1[z], g2[z], k)
-                        else:
-                            o = cell_d3q27_rbgk_smagorinsky(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                        d19[z] = o[19]
-                        d20[z] = o[20]
-                        d21[z] = o[21]
-                        d22[z] = o[22]
-                        d23[z] = o[23]
-                        d24[z] = o[24]
-                        d25[z] = o[25]
-                        d26[z] = o[26]
-                    elif t == SOLID:
-                        for i in range(27):
-                            fn[b, i, x, y, z] = fo[b, i, x, y, z]
 
 
 STEP_KERNELS = {

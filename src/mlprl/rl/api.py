@@ -2,11 +2,11 @@
 
 API version 1 (12:00, first published). Changes after publication are listed here:
 
-- (none yet)
+- (none yet; ``PIDConfig.episode_steps_cap`` was added before 12:05)
 
 Experiments code against this module only: build a method with :func:`make_method`, run it with
-:meth:`Method.train` (resumable), evaluate with :meth:`Method.act` or :meth:`Method.policy_variants`,
-checkpoint with :meth:`Method.save` / :func:`load_method`.
+:meth:`Method.train` (resumable), evaluate with :meth:`Method.act` or
+:meth:`Method.policy_variants`, checkpoint with :meth:`Method.save` / :func:`load_method`.
 
 Environments. ``env_factories`` is a list, coarse to fine (index 0 = coarsest), of zero-argument
 callables, each returning a fresh environment that follows the observation convention
@@ -65,11 +65,12 @@ class FilterConfig:
     """The state filters F(. | delta_k) and their loss J_F (DESIGN.md section 1)."""
 
     bottleneck_dim: int = 8
-    """Width of the auto-encoder's narrowest layer (undercomplete: < the window size). Allowed: >= 1."""
+    """Width of the auto-encoder's code (undercomplete: < the window size). Allowed: >= 1."""
     hidden_sizes: tuple[int, ...] = (64,)
     """Widths of the encoder's hidden layers (the decoder mirrors them). Allowed: each >= 1."""
     level_gamma: float = 0.5
-    """Level discount gamma of J_F = sum_k gamma^(k-1) ||s^{p,k+1} - s^{p,k}||^2 (paper: 0.5). Allowed: [0, 1]."""
+    """Level discount gamma of J_F = sum_k gamma^(k-1) ||s^{p,k+1} - s^{p,k}||^2 (paper: 0.5).
+    Allowed: [0, 1]."""
     loss_weight: float = 3e3
     """omega_F in J_A = J_pi + omega_F J_F (paper: 3e3). Allowed: >= 0."""
     critic_input_grad: bool = False
@@ -85,7 +86,9 @@ class FilterConfig:
             "widths >= 1",
             self.hidden_sizes,
         )
-        _check(0.0 <= self.level_gamma <= 1.0, "FilterConfig.level_gamma", "[0, 1]", self.level_gamma)
+        _check(
+            0.0 <= self.level_gamma <= 1.0, "FilterConfig.level_gamma", "[0, 1]", self.level_gamma
+        )
         _check(self.loss_weight >= 0.0, "FilterConfig.loss_weight", ">= 0", self.loss_weight)
         object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
 
@@ -112,31 +115,57 @@ class PlateauConfig:
         _check(self.window >= 1, "PlateauConfig.window", ">= 1", self.window)
         _check(self.patience >= 1, "PlateauConfig.patience", ">= 1", self.patience)
         _check(self.min_delta >= 0, "PlateauConfig.min_delta", ">= 0", self.min_delta)
-        _check(0.0 <= self.min_fraction <= 1.0, "PlateauConfig.min_fraction", "[0, 1]", self.min_fraction)
+        _check(
+            0.0 <= self.min_fraction <= 1.0,
+            "PlateauConfig.min_fraction",
+            "[0, 1]",
+            self.min_fraction,
+        )
 
 
 @dataclass(frozen=True)
 class PIDConfig:
     """The PID baseline and its automatic gain search (see docs/method.md)."""
 
-    tuning_goals_rad: tuple[float, ...] = (-0.5235987755982988, 0.2617993877991494, 0.7853981633974483)
+    tuning_goals_rad: tuple[float, ...] = (
+        -0.5235987755982988,
+        0.2617993877991494,
+        0.7853981633974483,
+    )
     """Goal angles (radians) of the tuning episodes (default -30, 15, 45 degrees)."""
     search_evaluations: int = 40
     """Candidate gain sets scored in total (grid + Nelder-Mead). Allowed: >= 1."""
     tuning_level: int = -1
     """Ladder level of the tuning episodes (python index; -1 = finest). Allowed: a valid index."""
     direction_band: float = 0.05
-    """|PID output| at which the jet direction saturates (a0 = clip(u / band, -1, 1)). Allowed: > 0."""
+    """|PID output| at which the jet direction saturates (a0 = clip(u / band, -1, 1)).
+    Allowed: > 0."""
     gains: tuple[float, float, float] | None = None
     """Fixed (Kp, Ki, Kd); if given, no search is run."""
     episode_steps_cap: int = 1000
-    """Hard cap on a tuning episode's steps, and its horizon when the env has no TimeLimit. Allowed: >= 1."""
+    """Hard cap on a tuning episode's steps, and its horizon when the env has no TimeLimit.
+    Allowed: >= 1."""
 
     def __post_init__(self) -> None:
-        _check(len(self.tuning_goals_rad) >= 1, "PIDConfig.tuning_goals_rad", "non-empty", self.tuning_goals_rad)
-        _check(self.search_evaluations >= 1, "PIDConfig.search_evaluations", ">= 1", self.search_evaluations)
+        _check(
+            len(self.tuning_goals_rad) >= 1,
+            "PIDConfig.tuning_goals_rad",
+            "non-empty",
+            self.tuning_goals_rad,
+        )
+        _check(
+            self.search_evaluations >= 1,
+            "PIDConfig.search_evaluations",
+            ">= 1",
+            self.search_evaluations,
+        )
         _check(self.direction_band > 0, "PIDConfig.direction_band", "> 0", self.direction_band)
-        _check(self.episode_steps_cap >= 1, "PIDConfig.episode_steps_cap", ">= 1", self.episode_steps_cap)
+        _check(
+            self.episode_steps_cap >= 1,
+            "PIDConfig.episode_steps_cap",
+            ">= 1",
+            self.episode_steps_cap,
+        )
         if self.gains is not None:
             _check(
                 len(self.gains) == 3 and all(np.isfinite(self.gains)),
@@ -149,20 +178,24 @@ class PIDConfig:
 
 @dataclass(frozen=True)
 class MethodConfig:
-    """Everything :func:`make_method` needs besides the environments (mirrors the experiment config)."""
+    """Everything :func:`make_method` needs besides the environments."""
 
     sac: SACConfig = field(default_factory=SACConfig)
-    """SAC hyper-parameters (learning_starts = random-action steps of a stage that starts with an empty buffer)."""
+    """SAC hyper-parameters. ``learning_starts``: random-action steps before the first update of
+    the first stage; a later stage that starts with an empty buffer collects
+    ``min(learning_starts, batch_size)`` steps with the current policy before updating."""
     level_steps: tuple[int, ...] = (3000, 3000)
     """Control steps per level, coarse to fine: progressive = base stage at level 0 and the residual
     stage at each finer level; sac-mr = training at each level. Length = number of levels."""
     filter_steps: int = 1000
-    """Progressive only: control steps of each filter stage. Allowed: >= 0 (0 skips filter training)."""
+    """Progressive: control steps of each filter stage (sac-mr adds them to each finer level).
+    Allowed: >= 0 (0 skips the filter stages)."""
     sac_steps: int | None = None
     """Plain SAC: control steps at the finest level; None = the progressive total (sum of
     level_steps + filter_steps per finer level). Allowed: >= 1 or None."""
     wall_budget_s: float | None = None
-    """Training wall-clock budget (seconds, checkpoint time excluded); None = no limit. Allowed: > 0."""
+    """Training wall-clock budget (seconds; callback and checkpoint time excluded); None = no
+    limit. Allowed: > 0."""
     stage_wall_fractions: tuple[float, ...] | None = None
     """Share of wall_budget_s per stage in order (sums to 1); None = step budgets only."""
     filter: FilterConfig = field(default_factory=FilterConfig)
@@ -179,7 +212,8 @@ class MethodConfig:
     pid: PIDConfig = field(default_factory=PIDConfig)
     """PID baseline."""
     seed: int = 0
-    """Seed of the method's generators (env resets, random actions); networks use sac.seed. Allowed: >= 0."""
+    """Seed of the method's generators (env resets, random actions); networks use sac.seed.
+    Allowed: >= 0."""
 
     def __post_init__(self) -> None:
         _check(
@@ -189,7 +223,12 @@ class MethodConfig:
             self.level_steps,
         )
         _check(self.filter_steps >= 0, "MethodConfig.filter_steps", ">= 0", self.filter_steps)
-        _check(self.sac_steps is None or self.sac_steps >= 1, "MethodConfig.sac_steps", ">= 1 or None", self.sac_steps)
+        _check(
+            self.sac_steps is None or self.sac_steps >= 1,
+            "MethodConfig.sac_steps",
+            ">= 1 or None",
+            self.sac_steps,
+        )
         _check(
             self.wall_budget_s is None or self.wall_budget_s > 0,
             "MethodConfig.wall_budget_s",
@@ -276,7 +315,7 @@ class StepEvent:
     info: dict[str, Any]
     """The env's info dict (``lattice_updates``, ``reward_terms``, ``diverged`` ...)."""
     metrics: dict[str, float]
-    """Metrics of the gradient updates done after this step (empty if none), e.g. ``losses/critic``."""
+    """Metrics of the last gradient update after this step (empty if none): ``losses/critic``..."""
     type: Literal["step"] = "step"
 
 
@@ -313,7 +352,7 @@ class StageEvent:
 Event = StepEvent | EpisodeEvent | StageEvent
 Callback = Callable[[Event], bool | None]
 CheckpointHook = Callable[["Method", str], None]
-"""``fn(method, reason)`` with reason ``"periodic"`` or ``"stage_end"``; typically calls ``method.save``."""
+"""``fn(method, reason)``, reason ``"periodic"`` or ``"stage_end"``, usually saving."""
 
 
 @dataclass(frozen=True)
@@ -383,12 +422,12 @@ class Method(abc.ABC):
     @classmethod
     @abc.abstractmethod
     def load(cls, directory: str | Path, env_factories: Sequence[EnvFactory]) -> Method:
-        """Rebuild a method from :meth:`save`'s folder (the envs are not saved: pass the factories)."""
+        """Rebuild a method from :meth:`save`'s folder (envs are not saved: pass the factories)."""
 
     def set_checkpoint_hook(self, every_steps: int | None, fn: CheckpointHook | None) -> None:
         """Call ``fn(self, "periodic")`` every ``every_steps`` environment steps of training and
         ``fn(self, "stage_end")`` after every stage end (``every_steps=None``: stage ends only;
-        ``fn=None`` removes the hook). The hook's own wall time is excluded from the wall budgets."""
+        ``fn=None`` removes the hook). The hook's wall time is excluded from the wall budgets."""
         if every_steps is not None and int(every_steps) < 1:
             raise ValueError(f"every_steps must be >= 1 or None, got {every_steps}")
         self._ckpt_every = None if every_steps is None else int(every_steps)
@@ -400,7 +439,9 @@ class Method(abc.ABC):
 
 
 # ================================================================================== factory
-def make_method(name: str, env_factories: Sequence[EnvFactory], config: MethodConfig | None = None) -> Method:
+def make_method(
+    name: str, env_factories: Sequence[EnvFactory], config: MethodConfig | None = None
+) -> Method:
     """Build the method ``name`` (one of :data:`METHOD_NAMES`) on a ladder of env factories.
 
     ``len(config.level_steps)`` must equal ``len(env_factories)`` for ``progressive`` and

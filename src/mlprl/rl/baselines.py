@@ -18,7 +18,8 @@ that level too).
   ``angle = proprio[-2] * scale_angle``, ``omega = proprio[-1] * scale_angular_velocity``;
   ``goal = task[0] * scale_goal``, ``I = task[1] * scale_integral_error`` (the env's
   discounted integral of the error).
-- Control law: ``e = goal - angle``, ``de/dt = -omega`` (constant goal), ``u = Kp e + Ki I - Kd omega``.
+- Control law: ``e = goal - angle``, ``de/dt = -omega`` (constant goal),
+  ``u = Kp e + Ki I - Kd omega``.
 - Mapping to the two jet actions: direction ``a0 = clip(u / band, -1, 1)`` (the sign of u picks
   the side of the jet, saturating once |u| > band = ``direction_band``); speed
   ``a1 = 2 sqrt(min(|u|, 1)) - 1``: the jet's reaction torque grows with the square of its speed
@@ -30,8 +31,9 @@ that level too).
   min(0, worst step reward of the episode). First a grid in log10 space (Kp in [10^-0.5, 10^1.5],
   Ki in [10^-3, 10^-1], Kd in [10^-1.5, 10^0.5]; 3 points per axis if the budget allows 54
   candidates, else 2 if it allows 16, else the centre), then Nelder-Mead (scipy) in log10 space
-  from the best grid point with the rest of the budget. The best candidate's gains are kept and
-  saved with the run.
+  from the best grid point with the rest of the budget (restarted from the best point with a
+  halved simplex when it converges early). The best candidate's gains are kept and saved with
+  the run, together with every candidate's score (``search_log``).
 """
 
 from __future__ import annotations
@@ -76,7 +78,10 @@ class SACBaseline(StagedSACTrainer):
     _method_names = ("sac", "sac-mr")
 
     def __init__(
-        self, env_factories: Sequence[EnvFactory], config: MethodConfig, multi_resolution: bool = False
+        self,
+        env_factories: Sequence[EnvFactory],
+        config: MethodConfig,
+        multi_resolution: bool = False,
     ) -> None:
         self.multi_resolution = bool(multi_resolution)
         self.name = "sac-mr" if self.multi_resolution else "sac"
@@ -90,11 +95,19 @@ class SACBaseline(StagedSACTrainer):
         m = len(self.env_factories)
         if self.multi_resolution:
             if len(c.level_steps) != m:
-                raise ValueError(f"level_steps must have one entry per level ({m}), got {len(c.level_steps)}")
+                raise ValueError(
+                    f"level_steps must have one entry per level ({m}), got {len(c.level_steps)}"
+                )
             plan = [StagePlan("base", 0, c.level_steps[0])]
-            plan += [StagePlan("finetune", lv, c.level_steps[lv] + c.filter_steps) for lv in range(1, m)]
+            plan += [
+                StagePlan("finetune", lv, c.level_steps[lv] + c.filter_steps) for lv in range(1, m)
+            ]
         else:
-            total = c.sac_steps if c.sac_steps is not None else sum(c.level_steps) + c.filter_steps * (len(c.level_steps) - 1)
+            total = (
+                c.sac_steps
+                if c.sac_steps is not None
+                else sum(c.level_steps) + c.filter_steps * (len(c.level_steps) - 1)
+            )
             plan = [StagePlan("base", m - 1, total)]
         return _with_walls(plan, c)
 
@@ -154,17 +167,30 @@ class PIDBaseline(Method):
         env = self.env_factories[self.tuning_level]()
         self.layout, self.action_dim = _check_spaces(env)
         if self.action_dim != 2:
-            raise ValueError(f"the PID drives the two jet actions; env action dim is {self.action_dim}")
+            raise ValueError(
+                f"the PID drives the two jet actions; env action dim is {self.action_dim}"
+            )
         scales = getattr(env.unwrapped, "obs_scales", None)
         if not isinstance(scales, dict) or any(k not in scales for k in OBS_SCALE_KEYS):
-            raise ValueError(f"env.unwrapped.obs_scales must be a dict with keys {OBS_SCALE_KEYS}, got {scales!r}")
+            raise ValueError(
+                f"env.unwrapped.obs_scales must be a dict with keys {OBS_SCALE_KEYS},"
+                f" got {scales!r}"
+            )
         self.obs_scales = {k: float(scales[k]) for k in OBS_SCALE_KEYS}
         self.horizon = _horizon(env, config.pid.episode_steps_cap)
         self._env: gym.Env | None = env
         pid = config.pid
-        self._plan = [StagePlan("search", self.tuning_level, pid.search_evaluations * len(pid.tuning_goals_rad) * self.horizon)]
+        self._plan = [
+            StagePlan(
+                "search",
+                self.tuning_level,
+                pid.search_evaluations * len(pid.tuning_goals_rad) * self.horizon,
+            )
+        ]
         self._plan = _with_walls(self._plan, config)
-        self.gains: tuple[float, float, float] | None = None if pid.gains is None else tuple(pid.gains)
+        self.gains: tuple[float, float, float] | None = (
+            None if pid.gains is None else tuple(pid.gains)
+        )
         self.search_log: list[dict[str, Any]] = []
         self._cache: dict[tuple[float, ...], float] = {}
         self.global_step = 0
@@ -184,7 +210,9 @@ class PIDBaseline(Method):
     # ------------------------------------------------------------------ acting
     def act(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
         if self.gains is None:
-            raise ValueError("PID gains are not set: call train() (gain search) or give config.pid.gains")
+            raise ValueError(
+                "PID gains are not set: call train() (gain search) or give config.pid.gains"
+            )
         return pid_action(obs, self.gains, self.obs_scales, self.config.pid.direction_band)
 
     def policy_variants(self) -> dict[str, Callable[[dict[str, np.ndarray]], np.ndarray]]:
@@ -212,7 +240,9 @@ class PIDBaseline(Method):
         band = self.config.pid.direction_band
         while length < self.horizon:
             t0 = time.perf_counter()
-            obs, reward, terminated, truncated, info = env.step(pid_action(obs, gains, self.obs_scales, band))
+            obs, reward, terminated, truncated, info = env.step(
+                pid_action(obs, gains, self.obs_scales, band)
+            )
             dt = time.perf_counter() - t0
             self._train_wall_s += dt
             entry["wall_s"] += dt
@@ -224,12 +254,28 @@ class PIDBaseline(Method):
             lat = int(info.get("lattice_updates", 0))
             self.lattice_updates_total += lat
             entry["lattice_updates"] += lat
-            self._emit(StepEvent(self.global_step, 0, "search", self.tuning_level, reward, bool(terminated), bool(truncated), info, {}))
+            self._emit(
+                StepEvent(
+                    self.global_step,
+                    0,
+                    "search",
+                    self.tuning_level,
+                    reward,
+                    bool(terminated),
+                    bool(truncated),
+                    info,
+                    {},
+                )
+            )
             if terminated or truncated:
                 break
             if self._stop:
                 raise _Stop  # the partial evaluation is dropped (its cost stays counted)
-        self._emit(EpisodeEvent(self.global_step, 0, "search", self.tuning_level, total, length, bool(terminated)))
+        self._emit(
+            EpisodeEvent(
+                self.global_step, 0, "search", self.tuning_level, total, length, bool(terminated)
+            )
+        )
         if terminated:
             total += (self.horizon - length) * worst
         return total
@@ -245,7 +291,9 @@ class PIDBaseline(Method):
         returns = [self._episode(gains, g) for g in self.config.pid.tuning_goals_rad]
         score = float(np.mean(returns))
         self._cache[key] = score
-        self.search_log.append({"gains": list(gains), "score": score, "steps": self.global_step - step_before})
+        self.search_log.append(
+            {"gains": list(gains), "score": score, "steps": self.global_step - step_before}
+        )
         # Periodic checkpoints are taken between candidate evaluations (never mid-episode).
         if self._ckpt_fn is not None and self._ckpt_every is not None:
             if self.global_step // self._ckpt_every > step_before // self._ckpt_every:
@@ -272,22 +320,35 @@ class PIDBaseline(Method):
         grid, g = self._grid()
         for x in grid:
             self._score(x)
-        best = max(self._cache.items(), key=lambda kv: kv[1])[0]
         steps = np.array([(hi - lo) / (2 * g) for lo, hi in LOG10_GAIN_RANGES])
-        x0 = np.array(best)
-        simplex = np.vstack([x0] + [x0 + np.eye(3)[i] * steps[i] for i in range(3)])
-        remaining = self.config.pid.search_evaluations - len(self._cache)
-        if remaining > 0:
-            try:
+        # Nelder-Mead from the best point so far; restarted with a halved simplex while it
+        # converges before the budget is spent (a revisited point costs no new evaluation).
+        while True:
+            remaining = self.config.pid.search_evaluations - len(self._cache)
+            if remaining <= 0:
+                return
+            x0 = np.array(max(self._cache.items(), key=lambda kv: kv[1])[0])
+            simplex = np.vstack([x0] + [x0 + np.eye(3)[i] * steps[i] for i in range(3)])
+            before = len(self._cache)
+            try:  # the evaluation budget is enforced by _score (raises _Stop when spent)
                 minimize(
                     lambda x: -self._score(x),
                     x0,
                     method="Nelder-Mead",
-                    options={"maxfev": remaining, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-3},
+                    options={
+                        "maxfev": 10 * remaining + 10,
+                        "initial_simplex": simplex,
+                        "xatol": 1e-3,
+                        "fatol": 1e-3,
+                    },
                 )
             except _Stop:
                 if self._stop:
                     raise
+                return
+            if len(self._cache) == before:
+                return
+            steps = steps / 2.0
 
     def train(self, callback: Callback | None = None) -> None:
         if self.finished:
@@ -298,8 +359,16 @@ class PIDBaseline(Method):
         try:
             if not self.stage_timeline:
                 self.stage_timeline.append(
-                    {"stage": 0, "kind": "search", "level": plan.level, "start_step": self.global_step,
-                     "end_step": None, "wall_s": 0.0, "lattice_updates": 0, "end_reason": None}
+                    {
+                        "stage": 0,
+                        "kind": "search",
+                        "level": plan.level,
+                        "start_step": self.global_step,
+                        "end_step": None,
+                        "wall_s": 0.0,
+                        "lattice_updates": 0,
+                        "end_reason": None,
+                    }
                 )
                 self._emit(StageEvent(self.global_step, 0, "search", plan.level, "stage_start"))
             if self.config.pid.gains is None:
@@ -312,10 +381,17 @@ class PIDBaseline(Method):
                 self.gains = tuple(float(10.0**x) for x in best)
             entry = self.stage_timeline[-1]
             entry["end_step"] = self.global_step
-            wall = self.config.wall_budget_s is not None and self._train_wall_s >= self.config.wall_budget_s
+            wall = (
+                self.config.wall_budget_s is not None
+                and self._train_wall_s >= self.config.wall_budget_s
+            )
             entry["end_reason"] = "wall" if wall else "budget"
             self.stage_index = 1
-            self._emit(StageEvent(self.global_step, 0, "search", plan.level, "stage_end", entry["end_reason"]))
+            self._emit(
+                StageEvent(
+                    self.global_step, 0, "search", plan.level, "stage_end", entry["end_reason"]
+                )
+            )
             self.close()
             if self._ckpt_fn is not None:
                 self._ckpt_fn(self, "stage_end")
@@ -360,4 +436,3 @@ class PIDBaseline(Method):
         method._train_wall_s = float(c["train_wall_s"])
         method.stage_timeline = list(m["stage_timeline"])
         return method
-

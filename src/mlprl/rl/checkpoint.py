@@ -33,8 +33,8 @@ def write_checkpoint(
     tensors: Mapping[str, Mapping[str, Any]] | None = None,
     arrays: Mapping[str, Mapping[str, np.ndarray]] | None = None,
 ) -> Path:
-    """Atomically write ``manifest.json``, ``<name>.pt`` per ``tensors`` entry and ``<name>.npz`` per
-    ``arrays`` entry into ``directory`` (replacing a previous checkpoint there)."""
+    """Atomically write ``manifest.json``, ``<name>.pt`` per ``tensors`` entry and ``<name>.npz``
+    per ``arrays`` entry into ``directory`` (replacing a previous checkpoint there)."""
     target = Path(directory).resolve()
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
@@ -98,7 +98,9 @@ def rng_state_to_json(gen: np.random.Generator) -> dict[str, Any]:
 def rng_from_json(state: Mapping[str, Any]) -> np.random.Generator:
     """Rebuild a numpy Generator (PCG64) from :func:`rng_state_to_json`'s output."""
     if state.get("bit_generator") != "PCG64":
-        raise ValueError(f"only PCG64 generator states are supported, got {state.get('bit_generator')!r}")
+        raise ValueError(
+            f"only PCG64 generator states are supported, got {state.get('bit_generator')!r}"
+        )
     gen = np.random.Generator(np.random.PCG64())
     gen.bit_generator.state = dict(state)
     return gen

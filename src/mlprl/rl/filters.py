@@ -44,7 +44,9 @@ class AutoEncoderFilter(nn.Module):
         if dim < 2:
             raise ValueError(f"dim must be >= 2 for an undercomplete filter, got {dim}")
         if not 1 <= bottleneck_dim < dim:
-            raise ValueError(f"bottleneck_dim must be in [1, {dim - 1}] (undercomplete), got {bottleneck_dim}")
+            raise ValueError(
+                f"bottleneck_dim must be in [1, {dim - 1}] (undercomplete), got {bottleneck_dim}"
+            )
         self.dim = int(dim)
         self.bottleneck_dim = int(bottleneck_dim)
         hidden = [int(h) for h in hidden_sizes]

@@ -67,7 +67,8 @@ class MultiLevelPolicy(nn.Module):
             raise ValueError(f"n_levels must be >= 1, got {n_levels}")
         if not log_std_bounds[0] <= residual_init_log_std <= log_std_bounds[1]:
             raise ValueError(
-                f"residual_init_log_std must be in log_std_bounds {log_std_bounds}, got {residual_init_log_std}"
+                f"residual_init_log_std must be in log_std_bounds {log_std_bounds},"
+                f" got {residual_init_log_std}"
             )
         self.layout = layout
         self.action_dim = int(action_dim)
@@ -75,7 +76,8 @@ class MultiLevelPolicy(nn.Module):
         d = layout.flat_dim
         self.base = SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds)
         self.residuals = nn.ModuleList(
-            SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds) for _ in range(n_levels - 1)
+            SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds)
+            for _ in range(n_levels - 1)
         )
         with torch.no_grad():
             for res in self.residuals:
@@ -84,7 +86,8 @@ class MultiLevelPolicy(nn.Module):
                 res.log_std_head.weight.zero_()
                 res.log_std_head.bias.fill_(residual_init_log_std)
         self.filters = nn.ModuleList(
-            AutoEncoderFilter(layout.proprio_dim, bottleneck_dim, filter_hidden_sizes) for _ in range(n_levels - 1)
+            AutoEncoderFilter(layout.proprio_dim, bottleneck_dim, filter_hidden_sizes)
+            for _ in range(n_levels - 1)
         )
         self.register_buffer("n_filters", torch.zeros((), dtype=torch.long))
         self.register_buffer("n_residuals", torch.zeros((), dtype=torch.long))
@@ -95,7 +98,9 @@ class MultiLevelPolicy(nn.Module):
         if not 0 <= n_filters <= self.n_levels - 1:
             raise ValueError(f"n_filters must be in [0, {self.n_levels - 1}], got {n_filters}")
         if not 0 <= n_residuals <= n_filters:
-            raise ValueError(f"n_residuals must be in [0, n_filters={n_filters}], got {n_residuals}")
+            raise ValueError(
+                f"n_residuals must be in [0, n_filters={n_filters}], got {n_residuals}"
+            )
         self.n_filters.fill_(n_filters)
         self.n_residuals.fill_(n_residuals)
 
@@ -123,7 +128,9 @@ class MultiLevelPolicy(nn.Module):
         f = f_act if n_filters is None else int(n_filters)
         r = r_act if n_residuals is None else int(n_residuals)
         if not 0 <= r <= f <= self.n_levels - 1:
-            raise ValueError(f"need 0 <= n_residuals ({r}) <= n_filters ({f}) <= {self.n_levels - 1}")
+            raise ValueError(
+                f"need 0 <= n_residuals ({r}) <= n_filters ({f}) <= {self.n_levels - 1}"
+            )
         _, task = self._split(obs)
         hats = self.windows(obs, f)
         mean, log_std = self.base.gaussian_params(torch.cat((hats[0], task), -1))
@@ -131,7 +138,9 @@ class MultiLevelPolicy(nn.Module):
             return mean, log_std
         log_vars = [2.0 * log_std]
         for k in range(1, r + 1):
-            m_k, ls_k = self.residuals[k - 1].gaussian_params(torch.cat((hats[k] - hats[k - 1], task), -1))
+            m_k, ls_k = self.residuals[k - 1].gaussian_params(
+                torch.cat((hats[k] - hats[k - 1], task), -1)
+            )
             mean = mean + m_k
             log_vars.append(2.0 * ls_k)
         return mean, 0.5 * torch.logsumexp(torch.stack(log_vars), dim=0)
@@ -144,7 +153,9 @@ class MultiLevelPolicy(nn.Module):
         mean, log_std = self.gaussian_params(obs)
         return squashed_gaussian_sample(mean, log_std, generator)
 
-    def deterministic(self, obs: torch.Tensor, n_filters: int | None = None, n_residuals: int | None = None) -> torch.Tensor:
+    def deterministic(
+        self, obs: torch.Tensor, n_filters: int | None = None, n_residuals: int | None = None
+    ) -> torch.Tensor:
         """``tanh(sum of means)``: the evaluation action."""
         return torch.tanh(self.gaussian_params(obs, n_filters, n_residuals)[0])
 

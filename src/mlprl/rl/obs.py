@@ -38,9 +38,15 @@ class ObsLayout:
     def from_space(cls, space: gym.Space) -> ObsLayout:
         """Layout of a ``Dict(proprio=Box, task=Box)`` observation space (1-D Boxes)."""
         if not isinstance(space, spaces.Dict) or set(space.spaces) != {"proprio", "task"}:
-            raise ValueError(f"observation space must be Dict(proprio=Box, task=Box), got {space!r}")
+            raise ValueError(
+                f"observation space must be Dict(proprio=Box, task=Box), got {space!r}"
+            )
         p, t = space["proprio"], space["task"]
-        if not (isinstance(p, spaces.Box) and isinstance(t, spaces.Box)) or len(p.shape) != 1 or len(t.shape) != 1:
+        if (
+            not (isinstance(p, spaces.Box) and isinstance(t, spaces.Box))
+            or len(p.shape) != 1
+            or len(t.shape) != 1
+        ):
             raise ValueError(f"proprio and task must be 1-D Boxes, got {p!r} and {t!r}")
         return cls(int(p.shape[0]), int(t.shape[0]))
 

@@ -97,7 +97,9 @@ class PlateauTracker:
         if len(self.returns) < self.config.window:
             return
         avg = float(np.mean(self.returns))
-        if avg > self.best + self.config.min_delta * max(1.0, abs(self.best) if math.isfinite(self.best) else 1.0):
+        if avg > self.best + self.config.min_delta * max(
+            1.0, abs(self.best) if math.isfinite(self.best) else 1.0
+        ):
             self.best = avg
             self.since_best = 0
         else:
@@ -135,7 +137,9 @@ class StagedSACTrainer(Method):
             raise ValueError("env_factories must hold at least one factory")
         self.config = config
         self._plan = self._make_plan()
-        if config.stage_wall_fractions is not None and len(config.stage_wall_fractions) != len(self._plan):
+        if config.stage_wall_fractions is not None and len(config.stage_wall_fractions) != len(
+            self._plan
+        ):
             raise ValueError(
                 f"stage_wall_fractions must have one entry per stage ({len(self._plan)} for "
                 f"{self.name}), got {len(config.stage_wall_fractions)}"
@@ -147,7 +151,9 @@ class StagedSACTrainer(Method):
         self._env_level: int | None = level0
         self.learner = self._make_learner()
         sac = config.sac
-        self.buffer = ReplayBuffer(self.layout.flat_dim, self.action_dim, sac.buffer_size, seed=sac.seed + 2)
+        self.buffer = ReplayBuffer(
+            self.layout.flat_dim, self.action_dim, sac.buffer_size, seed=sac.seed + 2
+        )
         self.rng = np.random.default_rng(config.seed)
         self.global_step = 0
         self.stage_index = 0
@@ -233,7 +239,10 @@ class StagedSACTrainer(Method):
     def _stage_end_reason(self, plan: StagePlan) -> str | None:
         if self.stage_step >= plan.steps:
             return "budget"
-        if self.config.wall_budget_s is not None and self._train_wall_s >= self.config.wall_budget_s:
+        if (
+            self.config.wall_budget_s is not None
+            and self._train_wall_s >= self.config.wall_budget_s
+        ):
             return "wall"
         if plan.wall_s is not None and self.stage_timeline[-1]["wall_s"] >= plan.wall_s:
             return "wall"
@@ -282,7 +291,11 @@ class StagedSACTrainer(Method):
         entry["end_step"] = self.global_step
         entry["end_reason"] = reason
         self._emit(StageEvent(self.global_step, i, plan.kind, plan.level, "stage_end", reason))
-        if reason == "wall" and self.config.wall_budget_s is not None and self._train_wall_s >= self.config.wall_budget_s:
+        if (
+            reason == "wall"
+            and self.config.wall_budget_s is not None
+            and self._train_wall_s >= self.config.wall_budget_s
+        ):
             self.stage_index = len(self._plan)  # the total budget is spent: no further stage
         else:
             self.stage_index += 1
@@ -331,7 +344,9 @@ class StagedSACTrainer(Method):
         if self.buffer.size >= self._update_after and self.global_step % sac.train_freq == 0:
             kwargs = self._update_kwargs(plan)
             for _ in range(sac.gradient_steps):
-                metrics = self.learner.update(self.buffer.sample(sac.batch_size, sac.device), **kwargs)
+                metrics = self.learner.update(
+                    self.buffer.sample(sac.batch_size, sac.device), **kwargs
+                )
             self._last_metrics = metrics
         self._ep_return += reward
         self._ep_len += 1
@@ -340,17 +355,39 @@ class StagedSACTrainer(Method):
         entry["wall_s"] += dt
         i = self.stage_index
         self._emit(
-            StepEvent(self.global_step, i, plan.kind, plan.level, reward, bool(terminated), bool(truncated), info, metrics)
+            StepEvent(
+                self.global_step,
+                i,
+                plan.kind,
+                plan.level,
+                reward,
+                bool(terminated),
+                bool(truncated),
+                info,
+                metrics,
+            )
         )
         if terminated or truncated:
             self._emit(
-                EpisodeEvent(self.global_step, i, plan.kind, plan.level, self._ep_return, self._ep_len, bool(terminated))
+                EpisodeEvent(
+                    self.global_step,
+                    i,
+                    plan.kind,
+                    plan.level,
+                    self._ep_return,
+                    self._ep_len,
+                    bool(terminated),
+                )
             )
             self._plateau.add(self._ep_return)
             self._obs = None
         else:
             self._obs = next_flat
-        if self._ckpt_fn is not None and self._ckpt_every is not None and self.global_step % self._ckpt_every == 0:
+        if (
+            self._ckpt_fn is not None
+            and self._ckpt_every is not None
+            and self.global_step % self._ckpt_every == 0
+        ):
             self._ckpt_fn(self, "periodic")
 
     def _emit(self, event: Event) -> None:
@@ -397,10 +434,14 @@ class StagedSACTrainer(Method):
     def load(cls, directory: str | Path, env_factories: Sequence[EnvFactory]) -> StagedSACTrainer:
         manifest = read_manifest(directory)
         if manifest.get("method") not in cls._method_names:
-            raise ValueError(f"checkpoint holds method {manifest.get('method')!r}, not one of {cls._method_names}")
+            raise ValueError(
+                f"checkpoint holds method {manifest.get('method')!r},"
+                f" not one of {cls._method_names}"
+            )
         if int(manifest.get("n_levels", -1)) != len(env_factories):
             raise ValueError(
-                f"checkpoint was trained on {manifest.get('n_levels')} levels, got {len(env_factories)} env factories"
+                f"checkpoint was trained on {manifest.get('n_levels')} levels,"
+                f" got {len(env_factories)} env factories"
             )
         config = MethodConfig.from_dict(manifest["config"])
         method = cls(env_factories, config, **manifest.get("init_kwargs", {}))
@@ -409,8 +450,13 @@ class StagedSACTrainer(Method):
 
     def _restore(self, directory: str | Path, manifest: dict[str, Any]) -> None:
         layout = manifest["layout"]
-        if (layout["proprio_dim"], layout["task_dim"]) != (self.layout.proprio_dim, self.layout.task_dim):
-            raise ValueError(f"checkpoint observation layout {layout} differs from the envs' {self.layout}")
+        if (layout["proprio_dim"], layout["task_dim"]) != (
+            self.layout.proprio_dim,
+            self.layout.task_dim,
+        ):
+            raise ValueError(
+                f"checkpoint observation layout {layout} differs from the envs' {self.layout}"
+            )
         self.learner.load_state_dict(read_tensors(directory, "learner"))
         torch.set_rng_state(read_tensors(directory, "torch_rng")["cpu"])
         buf = dict(manifest["buffer"])
@@ -443,7 +489,9 @@ class ProgressiveSAC(StagedSACTrainer):
         c = self.config
         m = len(self.env_factories)
         if len(c.level_steps) != m:
-            raise ValueError(f"level_steps must have one entry per level ({m}), got {len(c.level_steps)}")
+            raise ValueError(
+                f"level_steps must have one entry per level ({m}), got {len(c.level_steps)}"
+            )
         plan = [StagePlan("base", 0, c.level_steps[0])]
         for level in range(1, m):
             if c.filter_steps > 0:
@@ -549,7 +597,9 @@ def _check_spaces(env: gym.Env) -> tuple[ObsLayout, int]:
     if not isinstance(act, spaces.Box) or len(act.shape) != 1:
         raise ValueError(f"action space must be a 1-D Box, got {act!r}")
     if not (np.allclose(act.low, -1.0) and np.allclose(act.high, 1.0)):
-        raise ValueError(f"action space must be [-1, 1]^A (the learner's squashed range), got {act!r}")
+        raise ValueError(
+            f"action space must be [-1, 1]^A (the learner's squashed range), got {act!r}"
+        )
     return layout, int(act.shape[0])
 
 
@@ -560,4 +610,3 @@ def _check_same_spaces(env: gym.Env, layout: ObsLayout, action_dim: int, level: 
             f"env factory {level} gives observation layout {lay} and action dim {a}; "
             f"level 0 gave {layout} and {action_dim} (every level must share the spaces)"
         )
-

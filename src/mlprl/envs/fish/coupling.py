@@ -277,6 +277,13 @@ class FishLBMCoupling:
         self.stats.max_marker_slip_m_s = max(
             self.stats.max_marker_slip_m_s, float(np.abs(vel_lat - u_m).max()) / self._vel_scale_lu
         )
+        if not np.all(np.isfinite(marker_force)):
+            from mlprl.errors import SimulationDiverged
+
+            raise SimulationDiverged(
+                f"immersed-boundary forces are not finite at LBM step {self.sim.time_step}",
+                self.sim.time_step,
+            )
         self.sim.force = field
         self.sim.step(1)
         fluid_force_N = -marker_force[:, WORLD_FROM_LATTICE] * self._force_scale_N

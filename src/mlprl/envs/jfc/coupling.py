@@ -26,7 +26,8 @@ Per LBM step n (time step dt of the level; lattice units inside the solver):
 
 The coupling is explicit (staggered): the torque of step n drives the box to step n+1. It is stable
 because the air's added moment of inertia is a few per cent of the box's (see docs/jfc.md). The
-body update touches only the body region (numba kernels, O(region) per step). On ``cuda`` the
+body update touches only the body's bounding rectangle at the old and new angle (numba
+kernels, O(body) per step; :meth:`geometry.BodyGeometryLU.step_region`). On ``cuda`` the
 populations are not a host view, so the jet enters through the core's Guo body force instead,
 set once per control step on the nozzle nodes of the control step's start (documented lag).
 """
@@ -143,6 +144,8 @@ class JetBoxCoupling:
         self.nozzle = np.zeros(shape, dtype=bool)
         self._nozzle_count = 0
         self._nozzle_sum = (0.0, 0.0)
+        self._mask_angle = 0.0
+        self._force_nozzle = (0, (0.0, 0.0), 0.0, 0.0)
         self.jet_speed_m_s = 0.0
         self.jet_deflection_rad = 0.0
         # force per unit depth (N/m) = force_lu * this
@@ -161,6 +164,40 @@ class JetBoxCoupling:
         # must not be refilled with its old wall velocity
         self.sim.set_solid(self.solid, self.wall_velocity, region=self.region.slices)
         self.sim.initialize(rho=1.0)
+
+    def state_dict(self) -> dict:
+        """Explicit state: solver, box, jet and body masks (copies)."""
+        return {
+            "sim": self.sim.state_dict(),
+            "box": self.box.state_dict(),
+            "jet_speed_m_s": self.jet_speed_m_s,
+            "jet_deflection_rad": self.jet_deflection_rad,
+            "mask_angle": self._mask_angle,
+            "nozzle_count": self._nozzle_count,
+            "nozzle_sum": self._nozzle_sum,
+            "force_nozzle": self._force_nozzle,
+            "solid": self.solid.copy(),
+            "wall_velocity": self.wall_velocity.copy(),
+            "nozzle": self.nozzle.copy(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore a :meth:`state_dict` of a coupling on the same grid."""
+        if state["solid"].shape != self.solid.shape:
+            raise ValueError(
+                f"state is for grid {state['solid'].shape}, this coupling has {self.solid.shape}"
+            )
+        self.sim.load_state_dict(state["sim"])
+        self.box.load_state_dict(state["box"])
+        self.jet_speed_m_s = float(state["jet_speed_m_s"])
+        self.jet_deflection_rad = float(state["jet_deflection_rad"])
+        self._mask_angle = float(state["mask_angle"])
+        self._nozzle_count = int(state["nozzle_count"])
+        self._nozzle_sum = tuple(state["nozzle_sum"])
+        self._force_nozzle = tuple(state["force_nozzle"])
+        self.solid[:] = state["solid"]
+        self.wall_velocity[:] = state["wall_velocity"]
+        self.nozzle[:] = state["nozzle"]
 
     @property
     def jet_direction_rad(self) -> float:
@@ -183,8 +220,11 @@ class JetBoxCoupling:
         return thrust_lu * math.cos(direction), thrust_lu * math.sin(direction)
 
     # -- stepping ---------------------------------------------------------------------------
-    def _rasterise(self) -> None:
-        g, r = self.geometry, self.region
+    def _rasterise(self, region=None) -> None:
+        """Rasterise at the box's current angle over ``region`` (default: the fixed full region)."""
+        g = self.geometry
+        r = self.region if region is None else region
+        self._mask_angle = self.box.angle_rad
         n_solid, n_noz, sx, sy = rasterise_body(
             self.solid,
             self.wall_velocity,
@@ -206,10 +246,12 @@ class JetBoxCoupling:
         self._nozzle_sum = (float(sx), float(sy))
 
     def _set_cuda_force(self, jet_on: bool) -> None:
+        """Jet as the core's Guo body force on the current nozzle nodes (held for a control step)."""
+        fx, fy = self.jet_force_lu()
+        self._force_nozzle = (self._nozzle_count, self._nozzle_sum, fx, fy)
         if not jet_on or self._nozzle_count == 0:
             self.sim.force = None
             return
-        fx, fy = self.jet_force_lu()
         force = np.zeros((2, *self.spec.grid), dtype=np.float64)
         force[0][self.nozzle] = fx / self._nozzle_count
         force[1][self.nozzle] = fy / self._nozzle_count
@@ -226,8 +268,6 @@ class JetBoxCoupling:
         self.jet_deflection_rad = float(deflection_rad)
         sim, box, dt, units = self.sim, self.box, self.spec.dt_s, self.units
         jet_on = self.jet_speed_m_s > 0.0
-        r = self.region
-        region = r.slices
         updates0 = sim.node_updates
         fluid_impulse = jet_impulse = 0.0
         steps = 0
@@ -236,7 +276,10 @@ class JetBoxCoupling:
             self._rasterise()
             self._set_cuda_force(jet_on)
         for _ in range(self.spec.lbm_steps_per_control_step):
-            self._rasterise()
+            # the step region covers the previous mask (cleared) and the new one (written)
+            r = self.geometry.step_region(self.spec.grid, self._mask_angle, box.angle_rad)
+            region = r.slices
+            self._rasterise(r)
             sim.set_solid(self.solid, self.wall_velocity, region=region)
             try:
                 sim.step(1)
@@ -247,13 +290,15 @@ class JetBoxCoupling:
             _, torque_lu = sim.momentum_exchange(self.solid, self.pivot_lu, region=region)
             tau_fluid = units.torque_to_pu(float(torque_lu))
             tau_jet = 0.0
-            if jet_on and self._nozzle_count > 0:
+            if self._host_source:
+                n, (sx, sy) = self._nozzle_count, self._nozzle_sum
                 fx, fy = self.jet_force_lu()
-                n = self._nozzle_count
+            else:
+                n, (sx, sy), fx, fy = self._force_nozzle
+            if jet_on and n > 0:
                 if self._host_source:
                     add_nozzle_momentum(sim.f, self.nozzle, r.i0, r.i1, r.j0, r.j1, self._c,
                                         self._w, fx / n, fy / n)
-                sx, sy = self._nozzle_sum
                 # torque of the force on the air about the pivot: Σ r_n × (F/n); box gets minus
                 tau_jet = -units.torque_to_pu((sx * fy - sy * fx) / n)
             if not (math.isfinite(tau_fluid) and math.isfinite(tau_jet)):

@@ -89,7 +89,8 @@ class JetFlowControlEnv(gym.Env):
     (node updates this call), ``lbm_steps``, ``fluid_angular_impulse`` and ``jet_angular_impulse``
     (N·m·s/m over the step), ``reward_terms``, ``diverged``.
     Attributes: ``level_spec`` (:class:`LevelSpec`), ``lbm_steps_per_control_step``,
-    ``lattice_updates_per_control_step``, ``obs_scales``.
+    ``lattice_updates_per_control_step``, ``obs_scales``. ``get_state()`` / ``set_state()`` save
+    and restore the whole simulation state (continuing a restored state repeats the original).
 
     ## Version History
     - v0: first version (this project).
@@ -245,6 +246,27 @@ class JetFlowControlEnv(gym.Env):
             reward_terms=terms,
         )
         return self._obs(), reward, bool(terminated), False, info
+
+    def get_state(self) -> dict[str, Any]:
+        """Explicit simulation state (air, box, jet, goal, integral error, previous action)."""
+        return {
+            "grid": self.grid,
+            "coupling": self.coupling.state_dict(),
+            "goal": self._goal,
+            "integral": self._integral,
+            "prev_action": self._prev_action.copy(),
+            "diverged": self._diverged,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`get_state` of an env on the same grid; stepping then continues it."""
+        if tuple(state["grid"]) != self.grid:
+            raise ValueError(f"state['grid'] is {state['grid']}, this env has grid {self.grid}")
+        self.coupling.load_state_dict(state["coupling"])
+        self._goal = float(state["goal"])
+        self._integral = float(state["integral"])
+        self._prev_action = np.array(state["prev_action"], dtype=np.float64)
+        self._diverged = bool(state["diverged"])
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":

@@ -16,9 +16,11 @@ Box frame: ``ξ = dx cos θ + dy sin θ`` (along the long axis), ``η = -dx sin 
   +ξ end face, on the box's axis (the mirror line at θ = 0), where the jet's momentum enters the
   air (:mod:`coupling`).
 
-The region is a fixed rectangle of nodes containing the disc swept by box and nozzle at every
-angle (plus a two-cell margin), so one kernel pass over it both clears the previous mask and
-writes the new one; the cost is O(region), independent of the grid.
+Regions. :meth:`BodyGeometryLU.region` is the fixed node rectangle containing the disc swept by
+box and nozzle at every angle (plus a two-cell margin). Each LBM step works on a tighter one,
+:meth:`BodyGeometryLU.step_region`: the bounding rectangle of the body at the previous and the new
+angle (plus the margin), so that one kernel pass over it both clears the previous mask and writes
+the new one. The cost per step is O(body), independent of the grid.
 """
 
 from __future__ import annotations
@@ -83,6 +85,29 @@ class BodyGeometryLU:
                 f"the body (radius {self.radius:.1f} cells) does not fit inside the grid {shape}"
             )
         return BodyRegion(i0, i1, j0, j1)
+
+
+    def step_region(
+        self, shape: tuple[int, int], angle_old: float, angle_new: float
+    ) -> BodyRegion:
+        """Bounding node rectangle of box and nozzle at both angles, plus the margin (clipped)."""
+        a, b = self.half_length, self.half_height
+        tip, hw = a + self.nozzle_depth, self.nozzle_half_width
+        corners = ((a, b), (a, -b), (-a, b), (-a, -b), (tip, hw), (tip, -hw))
+        xs, ys = [], []
+        for angle in (angle_old, angle_new):
+            c, s = math.cos(angle), math.sin(angle)
+            for xi, eta in corners:
+                xs.append(xi * c - eta * s)
+                ys.append(xi * s + eta * c)
+        m = REGION_MARGIN_CELLS
+        nx, ny = shape
+        return BodyRegion(
+            max(1, math.floor(self.cx + min(xs)) - m),
+            min(nx - 1, math.ceil(self.cx + max(xs)) + m + 1),
+            max(1, math.floor(self.cy + min(ys)) - m),
+            min(ny - 1, math.ceil(self.cy + max(ys)) + m + 1),
+        )
 
 
 def body_geometry_lu(

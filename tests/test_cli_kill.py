@@ -1,0 +1,84 @@
+"""A training process killed with SIGKILL mid-run resumes from its last checkpoint.
+
+The run checkpoints every 50 control steps. After the kill, the newest complete checkpoint is at
+step S with a replay buffer of B transitions; ``mlprl train --resume`` must load exactly that
+(global step S, buffer size B), lose at most 50 steps of what the killed process had logged, and
+finish the planned 800 steps with a metrics log whose steps never go backwards.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from mlprl.cli import app
+from mlprl.experiments.runfolder import read_json, read_metrics
+
+CONFIG = """\
+method: progressive
+env: {id: mlprl/ToyAttitude-v0, ladder: default, levels: [0, 1], max_episode_steps: 40}
+sac: {batch_size: 16, hidden_sizes: [16, 16], learning_starts: 40, buffer_size: 5000}
+schedule: {level_steps: [400, 300], filter_steps: 100}
+train: {checkpoint_every_steps: 50, eval_every_steps: 400, eval_tasks: [10], log_every_steps: 10}
+"""
+
+
+def test_sigkill_then_resume(tmp_path: Path) -> None:
+    cfg = tmp_path / "kill.yaml"
+    cfg.write_text(CONFIG)
+    out = tmp_path / "runs"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mlprl.cli", "train", str(cfg), "--out", str(out), "--quiet",
+         "--no-final-eval"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        deadline = time.monotonic() + 120.0
+        latest = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            found = list(out.glob("*/checkpoints/latest.json"))
+            if found:
+                try:
+                    if read_json(found[0])["step"] >= 150:
+                        latest = found[0]
+                        break
+                except (OSError, ValueError):
+                    pass
+            time.sleep(0.02)
+        assert latest is not None, "the run did not reach a checkpoint at step >= 150 in time"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == -signal.SIGKILL
+    run = latest.parents[1]
+    assert read_json(run / "run.json")["status"] == "running"  # it never finished
+    ckpt = read_json(run / "checkpoints" / "latest.json")
+    state = read_json(run / "checkpoints" / ckpt["name"] / "runner.json")
+    s, b = ckpt["step"], state["buffer_size"]
+    assert state["global_step"] == s and b is not None and b > 0
+    logged_before = max(r["step"] for r in read_metrics(run / "metrics.csv"))
+    assert logged_before - s <= 50 + 10  # at most one checkpoint interval (+ log granularity)
+
+    result = CliRunner().invoke(app, ["train", "--resume", str(run), "--quiet", "--no-final-eval"])
+    assert result.exit_code == 0, result.output
+    info = read_json(run / "run.json")
+    resumed = info["resumes"][-1]
+    assert resumed["step"] == s
+    assert resumed["global_step_loaded"] == s
+    assert resumed["buffer_size"] == b
+    assert info["status"] == "finished" and info["global_step"] == 800
+    rows = read_metrics(run / "metrics.csv", ["charts/episode_return"])
+    steps = [r["step"] for r in rows]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps)
+    sps = [r["step"] for r in read_metrics(run / "metrics.csv", ["charts/train_wall_s"])]
+    assert sps == sorted(sps)
+    walls = [r["value"] for r in read_metrics(run / "metrics.csv", ["charts/train_wall_s"])]
+    assert walls == sorted(walls)  # the training clock continues across the resume

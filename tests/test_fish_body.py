@@ -1,0 +1,145 @@
+"""The koi skeleton, its generated MuJoCo model, surface markers and marker kinematics.
+
+References: FishGym's ``koi_no_fin`` data (mlprl/data/fishgym_koi_no_fin.json: 6 links, 0.3286 m,
+8.433 kg, joint limits +-0.13 / +-0.52 / +-0.17 rad, effort 2 N m); rigid-body kinematics
+(v = v_o + w x r) and the parallel-axis theorem. Tolerances are stated per test.
+"""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from mlprl.bodies.fish import (
+    FishModelConfig,
+    VirtualMasses,
+    build_mjcf,
+    link_body_ids,
+    link_velocities,
+    link_wrenches,
+    load_koi_no_fin,
+    marker_kinematics,
+    section_semi_axes,
+    surface_markers,
+)
+
+
+@pytest.fixture(scope="module")
+def skeleton():
+    return load_koi_no_fin()
+
+
+def test_skeleton_matches_fishgym(skeleton):
+    """Totals as in the JSON (exact to the printed digits, 1e-3)."""
+    assert len(skeleton.links) == 6
+    assert skeleton.body_length_m == pytest.approx(0.3286, abs=1e-3)
+    assert skeleton.total_mass_kg == pytest.approx(8.433, abs=1e-3)
+    act = skeleton.actuated_joints
+    assert [j.name for j in act] == ["spine", "spine01", "spine02", "spine03"]
+    assert [j.upper_rad for j in act] == [0.13, 0.52, 0.52, 0.52]
+    assert all(j.effort_Nm == 2.0 for j in act)
+
+
+def test_mjcf_compiles_with_radian_limits_and_planar_root(skeleton):
+    """Joint ranges are radians (MJCF defaults to degrees), masses add up, 3 root DOF + 5."""
+    model = mujoco.MjModel.from_xml_string(build_mjcf(skeleton))
+    assert model.nq == 8 and model.nv == 8 and model.nu == 4
+    np.testing.assert_allclose(model.jnt_range[3:, 1], [0.13, 0.52, 0.52, 0.52, 0.17], rtol=1e-12)
+    assert model.body_mass.sum() == pytest.approx(skeleton.total_mass_kg, rel=1e-12)
+    np.testing.assert_allclose(model.actuator_gear[:, 0], 2.0)
+    assert model.opt.gravity.tolist() == [0.0, 0.0, 0.0]
+    fluid = mujoco.MjModel.from_xml_string(
+        build_mjcf(skeleton, FishModelConfig(fluid_model="ellipsoid"))
+    )
+    assert fluid.opt.density == 1000.0
+    assert fluid.opt.viscosity == pytest.approx(0.1)
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="timestep_s"):
+        FishModelConfig(timestep_s=0.0)
+    with pytest.raises(ValueError, match="fluid_model"):
+        FishModelConfig(fluid_model="sph")
+    with pytest.raises(ValueError, match="limit_timeconst_s"):
+        FishModelConfig(timestep_s=0.004, limit_timeconst_s=0.004)
+
+
+def test_marker_area_converges_to_surface_area(skeleton):
+    """Marker areas sum to the lateral area of the elliptical-section profile plus the tail cap:
+    the fine-spacing integral (midpoint rule over 4000 slabs, Ramanujan perimeters) is the
+    reference; at 1 cm spacing the slab midpoint rule is within 3 %."""
+    s = np.linspace(0, skeleton.body_length_m, 4001)
+    mid = 0.5 * (s[1:] + s[:-1])
+    a, b = section_semi_axes(skeleton, mid)
+    h = ((a - b) / (a + b)) ** 2
+    perim = np.pi * (a + b) * (1 + 3 * h / (10 + np.sqrt(4 - 3 * h)))
+    ae, be = section_semi_axes(skeleton, np.array([skeleton.body_length_m]))
+    reference = float(np.sum(perim * np.diff(s))) + math.pi * ae[0] * be[0]
+    markers = surface_markers(skeleton, 0.01)
+    assert markers.area_m2.sum() == pytest.approx(reference, rel=0.03)
+    # mirror symmetry about the vertical mid-plane (y -> -y), needed for mirrored gaits
+    mirrored = markers.local_pos_m * np.array([1.0, -1.0, 1.0])
+    gap = np.linalg.norm(mirrored[:, None, :] - markers.local_pos_m[None, :, :], axis=2)
+    assert gap.min(axis=1).max() < 1e-12
+
+
+def test_marker_velocity_is_time_derivative_of_position(skeleton):
+    """V = v_o + w x r against a forward difference of positions over 1e-7 s (error O(dt))."""
+    model = mujoco.MjModel.from_xml_string(build_mjcf(skeleton))
+    data = mujoco.MjData(model)
+    ids = link_body_ids(model, 6)
+    markers = surface_markers(skeleton, 0.03)
+    data.qpos[3:] = [0.1, -0.3, 0.2, 0.4, -0.1]
+    data.qvel[:] = np.random.default_rng(0).normal(size=model.nv)
+    mujoco.mj_forward(model, data)
+    omega, v0 = link_velocities(model, data, ids)
+    p0, vel = marker_kinematics(markers, data.xpos[ids], data.xmat[ids], omega, v0)
+    dt = 1e-7
+    mujoco.mj_integratePos(model, data.qpos, data.qvel, dt)
+    mujoco.mj_forward(model, data)
+    p1, _ = marker_kinematics(markers, data.xpos[ids], data.xmat[ids], omega, v0)
+    np.testing.assert_allclose((p1 - p0) / dt, vel, atol=1e-5)
+
+
+def test_link_wrenches_sum_forces_and_torques():
+    """Per-link sums of forces and of r x F about the link's centre of mass (round-off)."""
+    from mlprl.bodies.fish import SurfaceMarkers
+
+    markers = SurfaceMarkers(
+        link_index=np.array([0, 1, 1]),
+        local_pos_m=np.zeros((3, 3)),
+        area_m2=np.ones(3),
+    )
+    pos = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    force = np.array([[0.0, 2.0, 0.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    com = np.zeros((2, 3))
+    w = link_wrenches(markers, pos, force, com)
+    np.testing.assert_allclose(w[0], [0, 2, 0, 0, 0, 2], atol=1e-15)
+    np.testing.assert_allclose(w[1], [2, 0, 0, 0, 0, 0], atol=1e-15)
+
+
+def test_virtual_masses_enter_inertia(skeleton):
+    """Point masses add to mass; the combined inertia about the new centre of mass obeys the
+    parallel-axis theorem (checked against MuJoCo's compiled inertia, sorted eigenvalues, 1e-9)."""
+    markers = surface_markers(skeleton, 0.04)
+    mass = np.full(markers.count, 0.01)
+    vm = VirtualMasses(markers.link_index, markers.local_pos_m, mass)
+    m0 = mujoco.MjModel.from_xml_string(build_mjcf(skeleton))
+    m1 = mujoco.MjModel.from_xml_string(build_mjcf(skeleton, virtual_masses=vm))
+    added = np.bincount(markers.link_index, weights=mass, minlength=6)
+    np.testing.assert_allclose(m1.body_mass[1:] - m0.body_mass[1:], added, rtol=1e-9)
+    k = 5
+    sel = markers.link_index == k
+    link = skeleton.links[k]
+    a, b, c = link.length_m / 2, link.width_m / 2, link.height_m / 2
+    pts = np.vstack([markers.local_pos_m[sel], [[-a, 0, 0]]])
+    w = np.append(mass[sel], link.mass_kg)
+    com = (w[:, None] * pts).sum(0) / w.sum()
+    r = pts - com
+    inertia = np.diag([b * b + c * c, a * a + c * c, a * a + b * b]) * link.mass_kg / 5
+    inertia = inertia + sum(wi * (ri @ ri * np.eye(3) - np.outer(ri, ri)) for wi, ri in zip(w, r))
+    np.testing.assert_allclose(m1.body_ipos[k + 1], com, atol=1e-9)
+    np.testing.assert_allclose(
+        np.sort(m1.body_inertia[k + 1]), np.sort(np.linalg.eigvalsh(inertia)), rtol=1e-9
+    )
