@@ -11,6 +11,9 @@ demo:
   filter_share: 0.08     # progressive: filter stage at 256x512 (the rest: residual stage)
   periodic_evals: 5
   snapshot_task: "25"
+  # If 64x128 -> 256x512 does not fit the minutes on this machine (a slow simulation),
+  # fall back to 64x128 -> 128x256; the report says which ladder ran and why.
+  level_choices: [[0, 2], [0, 1]]
 experiment:
   env:
     id: mlprl/JetFlowControl-v0

@@ -133,7 +133,7 @@ def plot_curve(curve: list[dict], path: str, title: str) -> None:
 
     steps = [row["steps"] for row in curve]
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=120)
-    ax.plot(steps, [row["eval_return"] for row in curve], "o-", label="deterministic eval (10 ep.)")
+    ax.plot(steps, [row["eval_return"] for row in curve], "o-", label="deterministic evaluation")
     ax.plot(
         steps, [row["train_episode_return"] for row in curve], ".--", label="last train episode"
     )
@@ -160,6 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--curve-csv", default=None, help="write the learning curve to this CSV file"
     )
+    parser.add_argument("--plot", default=None, help="write the learning curve to this PNG file")
     args = parser.parse_args(argv)
     if args.threads < 1:
         parser.error(f"--threads must be >= 1, got {args.threads}")

@@ -141,3 +141,25 @@ def test_cost_meter_counts_steps_and_lattice_updates() -> None:
     other = CostMeter(len(plan.make_kwargs))
     other.load_state_dict(state)
     assert other.state_dict() == state
+
+
+def test_demo_plan_gives_equal_wall_time() -> None:
+    """Hypothetical costs (2 ms and 40 ms per control step, 8 ms per update, 100-step episodes):
+    progressive (base + filter + residual seconds) and SAC get the same training seconds, and the
+    slowest lane's predicted total fits the target minutes."""
+    from mlprl.experiments.demo import load_demo, plan_demo
+
+    demo, cfg = load_demo(Path(__file__).resolve().parents[1] / "configs" / "demo.yaml", [])
+    costs = {
+        "levels": [{"level": 0, "step_s": 0.002}, {"level": 1, "step_s": 0.040}],
+        "update_s": 0.008,
+        "horizon": 100,
+    }
+    plan = plan_demo(demo, cfg, costs)
+    prog, sac = plan["configs"]["progressive"].schedule, plan["configs"]["sac"].schedule
+    assert sum(prog.level_seconds) + prog.filter_seconds == pytest.approx(sac.sac_seconds, abs=0.2)
+    assert plan["lanes"] == [["progressive"], ["sac", "pid"]]
+    lane_b = sum(plan["predicted_fixed_s"][m] for m in ("sac", "pid")) + sac.sac_seconds
+    assert lane_b + demo.report_s == pytest.approx(demo.minutes * 60.0, abs=1.0)
+    with pytest.raises(ConfigError, match="--minutes"):
+        plan_demo(demo.model_copy(update={"minutes": 5.0}), cfg, costs)

@@ -44,8 +44,8 @@ def test_box_rejects_bad_parameters():
 @pytest.mark.parametrize("angle", [0.0, 0.3, -0.7, 1.2, math.pi / 4])
 def test_rasterisation_kernel_matches_reference_and_area(angle):
     """The region kernel equals the full-grid NumPy reference exactly (the region contains the body
-    at every angle), and the solid area matches L x H to within the perimeter band (|error| below
-    perimeter x 0.5 cells, the largest error of centre-sampling a convex shape)."""
+    at every angle), and the solid and nozzle areas match L x H and depth x w to within their
+    perimeter bands (|error| below perimeter x 0.5 cells, centre-sampling a convex shape)."""
     shape = (128, 256)
     spec = level_spec(shape)
     p = JetFlowParams()
@@ -53,30 +53,28 @@ def test_rasterisation_kernel_matches_reference_and_area(angle):
         shape, spec.dx_m, p.box.length_m, p.box.height_m, p.nozzle_depth_m, p.nozzle_width_m
     )
     r = g.region(shape)
-    solid = np.ones(shape, dtype=bool)  # stale values inside the region must be overwritten
-    wall = np.full((2, *shape), 7.0)
-    nozzle = np.zeros(shape, dtype=bool)
-    solid[: r.i0] = False
-    solid[r.i1 :] = False
-    solid[:, : r.j0] = False
-    solid[:, r.j1 :] = False
-    n_solid, n_nozzle, sum_x, sum_y = rasterise_body(
+    solid = np.zeros(shape, dtype=bool)
+    solid[r.slices] = True  # stale values inside the region must be overwritten
+    wall = np.zeros((2, *shape))
+    wall[(slice(None), *r.slices)] = 7.0
+    nozzle = np.ones(shape, dtype=bool)
+    nozzle[r.slices] = True
+    n_solid, n_nozzle = rasterise_body(
         solid, wall, nozzle, r.i0, r.i1, r.j0, r.j1, g.cx, g.cy, angle, 0.01,
         g.half_length, g.half_height, g.nozzle_depth, g.nozzle_half_width,
     )
     ref_solid, ref_nozzle = rasterise_body_reference(shape, g, angle)
     np.testing.assert_array_equal(solid, ref_solid)
-    np.testing.assert_array_equal(nozzle, ref_nozzle)
+    np.testing.assert_array_equal(nozzle[r.slices], ref_nozzle[r.slices])
+    assert not ref_nozzle[~np.pad(np.ones(r.shape, bool), ((r.i0, shape[0] - r.i1),
+                                                          (r.j0, shape[1] - r.j1)))].any()
     assert n_solid == ref_solid.sum() and n_nozzle == ref_nozzle.sum()
-    i, j = np.nonzero(ref_nozzle)
-    assert sum_x == pytest.approx(np.sum(i - g.cx), abs=1e-9)
-    assert sum_y == pytest.approx(np.sum(j - g.cy), abs=1e-9)
     area = 4 * g.half_length * g.half_height
     perimeter = 4 * (g.half_length + g.half_height)
     assert abs(n_solid - area) < 0.5 * perimeter
     nozzle_area = g.nozzle_depth * 2 * g.nozzle_half_width
     assert abs(n_nozzle - nozzle_area) < (g.nozzle_depth + 2 * g.nozzle_half_width)
-    # wall velocity = omega x r at solid nodes, zero elsewhere
+    # wall velocity = omega x r at solid nodes, zero elsewhere in the region
     i, j = np.nonzero(solid)
     np.testing.assert_allclose(wall[0, i, j], -0.01 * (j - g.cy), rtol=0, atol=1e-14)
     np.testing.assert_allclose(wall[1, i, j], 0.01 * (i - g.cx), rtol=0, atol=1e-14)
@@ -182,9 +180,10 @@ def test_task_set_jfc21():
 
 
 def test_jet_reaction_torque_sign_and_magnitude():
-    """Reaction of a jet deflected by φ, momentum entering at the nozzle centre l = L/2 + d/2:
-    τ = -l ρ w v² sin φ."""
+    """Steady estimate: thrust ρ v² (w cos φ + d |sin φ|) through the strip centre l = L/2 + d/2,
+    τ = -l T sin φ."""
     p = JetFlowParams()
     tau = p.jet_reaction_torque(5.0, -math.radians(30))
-    assert tau == pytest.approx(0.12 * 1.225 * 0.04 * 25 * 0.5, rel=1e-12)
+    width = 0.04 * math.cos(math.radians(30)) + 0.04 * 0.5
+    assert tau == pytest.approx(0.12 * 1.225 * width * 25 * 0.5, rel=1e-12)
     assert p.jet_reaction_torque(5.0, 0.0) == 0.0

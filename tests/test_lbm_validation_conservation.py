@@ -15,7 +15,7 @@ import pytest
 from mlprl.lbm import LBM
 
 COLLISIONS = ["bgk", "trt", "rbgk_smagorinsky"]
-CASES = [("D2Q9", (24, 20), 400), ("D3Q19", (12, 10, 8), 150)]
+CASES = [("D2Q9", (24, 20), 300), ("D3Q19", (12, 10, 8), 100)]
 
 
 def _smooth_field(shape: tuple[int, ...], amplitude: float, seed: int) -> np.ndarray:

@@ -54,41 +54,42 @@ def test_rotating_disc_couette_torque():
     """Disc of radius 12 rotating inside a fixed concentric cylinder of radius 24 (cells).
 
     Reference: steady circular Couette flow, torque per unit depth on the inner cylinder
-    T = -4 pi mu omega R1^2 R2^2 / (R2^2 - R1^2) (opposes the rotation). Tolerance 8 %: the
-    staircase masks place each wall within about half a cell of the nominal radius, and
-    dT/T = (2/R1 + 2 R1/(R2^2 - R1^2)) dR1 = 0.22 per cell of radius error.
+    T = -4 pi mu omega R1^2 R2^2 / (R2^2 - R1^2) (opposes the rotation). Tolerance 3 %: the
+    staircase masks place each wall within a fraction of a cell of the nominal radius, and
+    dT/T = (2/R1 + 2 R1/(R2^2 - R1^2)) dR1 = 0.22 per cell of radius error (measured: 0.05 %).
     Also: the fixed outer cylinder receives the opposite torque (steady angular momentum
-    balance; 3 %, the lattice conserves angular momentum only up to discretisation error), and
-    reversing omega reverses both torques exactly (mirror symmetry of the grid; 1e-10).
+    balance; 0.1 %, the lattice conserves angular momentum only up to discretisation error;
+    measured 2e-6), and reversing omega reverses both torques exactly (mirror symmetry of the
+    grid; 1e-10, round-off).
     """
     omega_lu = 0.01 / R_INNER_LU  # surface speed 0.01
     t_inner, t_outer = _steady_torques(omega_lu)
     expected = couette_cylinder_torque(NU_LU, omega_lu, R_INNER_LU, R_OUTER_LU)
     assert t_inner < 0.0
-    assert t_inner == pytest.approx(expected, rel=0.08)
-    assert -t_outer == pytest.approx(t_inner, rel=0.03)
+    assert t_inner == pytest.approx(expected, rel=0.03)
+    assert -t_outer == pytest.approx(t_inner, rel=1e-3)
     t_inner_rev, t_outer_rev = _steady_torques(-omega_lu)
     assert t_inner_rev == pytest.approx(-t_inner, rel=1e-10)
     assert t_outer_rev == pytest.approx(-t_outer, rel=1e-10)
 
 
 def test_rotating_disc_in_still_fluid_opposing_torque():
-    """Disc (radius 12) started impulsively in still fluid inside a closed 80^2 box.
+    """Disc (radius R = 12) started impulsively in still fluid inside a closed 80^2 box.
 
-    Reference: an impulsively rotated cylinder first drags a Stokes layer, wall stress
-    mu omega R / sqrt(pi nu t) (Stokes' first problem, valid while sqrt(nu t) << R), so the
-    torque per unit depth is about -2 pi R^3 mu omega / sqrt(pi nu t). At t = 60 steps
-    (sqrt(nu t) = 3 cells) the measured torque must oppose the rotation and lie within a factor
-    2 of that estimate (curvature and the staircase wall change it by tens of percent).
-    Later, the torque magnitude must decrease as the layer thickens (t = 600 vs 60).
+    Reference: the impulsively rotated cylinder (small-time expansion of the Laplace-transform
+    solution u = omega R K1(r sqrt(s/nu)) / (s K1(R sqrt(s/nu))), Stokes' first problem plus
+    the curvature term): wall stress -mu omega R (1 / sqrt(pi nu t) + 3 / (2 R)), so the torque
+    per unit depth is T(t) = -2 pi mu omega R^3 (1 / sqrt(pi nu t) + 3 / (2 R)). At t = 40 and
+    100 steps (Stokes layer 2.6 and 4 cells thick, far from the box walls) the measured torque
+    must oppose the rotation and match T(t) within 10 % (the neglected terms are of relative
+    order sqrt(nu t) / R ~ 0.2 times a small coefficient; measured 1.5 % and 3 %).
     """
     omega_lu = 0.01 / R_INNER_LU
     sim, disc, _, centre = _rotating_disc(80, R_INNER_LU, omega_lu, None)
-    sim.step(60)
-    _, torque_60 = sim.momentum_exchange(disc, centre)
-    estimate = -2 * np.pi * R_INNER_LU**3 * NU_LU * omega_lu / np.sqrt(np.pi * NU_LU * 60)
-    assert torque_60 < 0.0
-    assert 0.5 < torque_60 / estimate < 2.0, f"torque {torque_60}, estimate {estimate}"
-    sim.step(540)
-    _, torque_600 = sim.momentum_exchange(disc, centre)
-    assert torque_60 < torque_600 < 0.0
+    for t in (40, 100):
+        sim.step(t - sim.time_step)
+        _, torque = sim.momentum_exchange(disc, centre)
+        estimate = -2 * np.pi * NU_LU * omega_lu * R_INNER_LU**3 * (
+            1 / np.sqrt(np.pi * NU_LU * t) + 1.5 / R_INNER_LU)
+        assert torque < 0.0
+        assert torque == pytest.approx(estimate, rel=0.10)

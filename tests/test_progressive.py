@@ -292,6 +292,8 @@ def test_invalid_inputs_raise_value_error() -> None:
     facs = make_toy_ladder(LADDER3)
     with pytest.raises(ValueError, match="level_steps"):
         make_method("progressive", facs, _config(level_steps=(10, 10)))
+    with pytest.raises(ValueError, match="filter_steps"):
+        make_method("progressive", facs, _config(filter_steps=0))
     with pytest.raises(ValueError, match="name must be one of"):
         make_method("ppo", facs, _config())
     with pytest.raises(ValueError, match="stage_wall_fractions"):

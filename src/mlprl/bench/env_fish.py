@@ -89,3 +89,64 @@ def _numba_threads() -> int:
     import numba
 
     return int(numba.get_num_threads())
+
+
+def compare_levels(
+    ladder: str = "cpu3", steps: int = 25, device: str = "cpu", mirror: bool = False
+) -> dict[str, Any]:
+    """Run the same open-loop travelling-wave gait at every level of ``ladder`` and compare.
+
+    Returns per level the trajectory (head centre of mass x, y and heading after every control
+    step), the mean forward speed over seconds 2 to 5 (if ``steps >= 25``), and for every pair
+    of levels the RMS distance between head positions, the RMS heading difference and the RMS
+    joint-angle difference over the run (the finest level is the reference of each row).
+    """
+    from mlprl.envs.fish.env import FishCruisingEnv
+
+    levels = get_ladder(ladder)
+    runs: list[dict[str, Any]] = []
+    for index, level in enumerate(levels):
+        env = FishCruisingEnv(ladder=ladder, level=index, device=device)
+        env.reset(seed=0)
+        xy, yaw, joints = [], [], []
+        t0 = time.perf_counter()
+        for k in range(steps):
+            _, _, terminated, _, info = env.step(travelling_wave(k, mirror=mirror))
+            xy.append(env.head_position_m.tolist())
+            yaw.append(env.heading_rad)
+            joints.append(env.data.qpos[3:].tolist())
+            if terminated:
+                break
+        run: dict[str, Any] = {
+            "level": index,
+            "name": level.name,
+            "seconds": time.perf_counter() - t0,
+            "xy_m": xy,
+            "heading_rad": yaw,
+            "joints_rad": joints,
+        }
+        if len(xy) >= 25:
+            d = np.asarray(xy[24]) - np.asarray(xy[9])
+            run["speed_2_5s_m_s"] = float(np.hypot(*d) / 3.0)
+            run["forward_speed_2_5s_m_s"] = float(d[0] / 3.0)
+            run["body_lengths_per_s"] = run["speed_2_5s_m_s"] / env.skeleton.body_length_m
+        runs.append(run)
+        env.close()
+    ref = runs[-1]
+    diffs = []
+    for run in runs[:-1]:
+        n = min(len(run["xy_m"]), len(ref["xy_m"]))
+        dxy = np.asarray(run["xy_m"][:n]) - np.asarray(ref["xy_m"][:n])
+        dyaw = np.asarray(run["heading_rad"][:n]) - np.asarray(ref["heading_rad"][:n])
+        dq = np.asarray(run["joints_rad"][:n]) - np.asarray(ref["joints_rad"][:n])
+        diffs.append(
+            {
+                "level": run["name"],
+                "reference": ref["name"],
+                "rms_position_m": float(np.sqrt(np.mean(np.sum(dxy**2, axis=1)))),
+                "final_position_m": float(np.hypot(*dxy[-1])),
+                "rms_heading_rad": float(np.sqrt(np.mean(dyaw**2))),
+                "rms_joint_rad": float(np.sqrt(np.mean(dq**2))),
+            }
+        )
+    return {"ladder": ladder, "steps": steps, "runs": runs, "differences": diffs}

@@ -75,6 +75,9 @@ class DemoSettings(BaseModel):
     """Control steps timed per level to measure the simulation cost (after one warm-up step)."""
     snapshot_task: str = "25"
     """Task of the Fig. 1 snapshot (as ``mlprl render --task``)."""
+    level_choices: list[list[int]] | None = None
+    """Ladder-level sets to try in order (e.g. ``[[0, 2], [0, 1]]``): the first whose plan fits
+    ``minutes`` on this machine is used; ``null`` = only ``experiment.env.levels``."""
 
 
 def default_demo_file() -> Path:
@@ -211,7 +214,8 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
         raise ConfigError(
             f"demo.minutes: {demo.minutes:g} min leaves {max(train_s, 0):.0f} s of training per "
             f"method on this machine (finest level {1e3 * t_fine:.1f} ms per control step); "
-            f"give --minutes {math.ceil(need)} or more"
+            f"give --minutes {math.ceil(need)} or more, or a cheaper ladder "
+            f"(e.g. --set env.levels=[0,1])"
         )
     # progressive stage seconds and step estimate (for the periodic-eval spacing)
     base_s = demo.base_share * train_s
@@ -220,10 +224,15 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
     if n_levels > 1 and resid_s <= 0:
         raise ConfigError("demo.base_share + demo.filter_share * (levels - 1) must be < 1")
     level_seconds = [base_s] + [resid_s] * (n_levels - 1) if n_levels > 1 else [train_s]
-    est_steps = base_s / (levels[0]["step_s"] + t_upd)
-    for k in range(1, n_levels):
-        est_steps += (filt_s + resid_s) / (levels[k]["step_s"] + t_upd)
-    eval_every = max(50, int(round(est_steps / demo.periodic_evals, -1)))
+    est_steps = {
+        "progressive": base_s / (levels[0]["step_s"] + t_upd)
+        + sum((filt_s + resid_s) / (levels[k]["step_s"] + t_upd) for k in range(1, n_levels)),
+        "sac": train_s / (t_fine + t_upd),
+        "sac-mr": sum(train_s / n_levels / (lv["step_s"] + t_upd) for lv in levels),
+    }
+    eval_every = {
+        m: max(50, int(round(est_steps[m] / demo.periodic_evals, -1))) for m in est_steps
+    }
     big = 100_000_000
     configs: dict[str, ExperimentConfig] = {}
     for m in demo.methods:
@@ -245,8 +254,9 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
         elif m == "sac-mr":
             sch["level_steps"] = [big] * n_levels
             sch["level_seconds"] = [round(train_s / n_levels, 1)] * n_levels
-        data["train"]["eval_every_steps"] = eval_every
-        data["train"]["checkpoint_every_steps"] = eval_every
+        if m != "pid":
+            data["train"]["eval_every_steps"] = eval_every[m]
+            data["train"]["checkpoint_every_steps"] = eval_every[m]
         data["devices"]["sim_threads"] = 1
         data["devices"]["learner_threads"] = 1
         configs[m] = build_config(data, where=f"demo plan ({m})")
@@ -255,13 +265,46 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
         "train_s_per_method": train_s,
         "progressive_level_seconds": level_seconds,
         "progressive_filter_seconds": filt_s,
-        "eval_every_steps": eval_every,
+        "eval_every_steps": {m: eval_every[m] for m in demo.methods if m in eval_every},
+        "predicted_steps": {m: est_steps[m] for m in demo.methods if m in est_steps},
         "predicted_fixed_s": fixed,
         "lanes": lanes,
         "suite_eval_s": suite_s,
         "costs": costs,
         "configs": configs,
     }
+
+
+def choose_plan(demo: DemoSettings, cfg: ExperimentConfig) -> tuple[dict[str, Any], ExperimentConfig, list[str]]:
+    """Measure every candidate level once, then plan the first level set that fits."""
+    choices = demo.level_choices or [cfg.env.levels]
+    n_ladder = None
+    if any(c is None for c in choices):
+        n_ladder = len(plan_ladder(cfg.env.model_copy(update={"levels": None})).make_kwargs)
+    choices = [list(range(n_ladder)) if c is None else list(c) for c in choices]
+    union = sorted({lvl for c in choices for lvl in c})
+    probe_cfg = cfg.model_copy(update={"env": cfg.env.model_copy(update={"levels": union})})
+    measured = measure_costs(probe_cfg, demo.probe_steps)
+    by_level = dict(zip(union, measured["levels"], strict=True))
+    for lvl in union:
+        m = by_level[lvl]
+        print(f"  ladder level {lvl} {m['make_kwargs']}: {1e3 * m['step_s']:.2f} ms per control step", flush=True)
+    print(f"  SAC update: {1e3 * measured['update_s']:.2f} ms", flush=True)
+    tried: list[str] = []
+    error: ConfigError | None = None
+    for choice in choices:
+        data = cfg.model_dump(mode="json")
+        data["env"]["levels"] = choice
+        candidate = build_config(data, where="demo level choice")
+        costs = dict(measured, levels=[dict(by_level[lvl], level=i) for i, lvl in enumerate(choice)])
+        try:
+            return plan_demo(demo, candidate, costs), candidate, tried
+        except ConfigError as exc:
+            error = exc
+            tried.append(f"ladder levels {choice} did not fit: {exc}")
+            print(f"  {tried[-1]}", flush=True)
+    assert error is not None
+    raise error
 
 
 def _assign_lanes(methods: list[str], fixed: dict[str, float], parallel: int) -> list[list[str]]:
@@ -362,11 +405,8 @@ def run_demo(
     if minutes is not None:
         demo = demo.model_copy(update={"minutes": float(minutes)})
     print(f"{time.strftime('%H:%M:%S')} measuring costs on {machine_label(machine_info())} ...", flush=True)
-    costs = measure_costs(cfg, demo.probe_steps)
-    for lv in costs["levels"]:
-        print(f"  level {lv['level']} {lv['make_kwargs']}: {1e3 * lv['step_s']:.2f} ms per control step", flush=True)
-    print(f"  SAC update: {1e3 * costs['update_s']:.2f} ms", flush=True)
-    plan = plan_demo(demo, cfg, costs)
+    plan, cfg, tried = choose_plan(demo, cfg)
+    costs = plan["costs"]
     root = Path(runs) / time.strftime("%Y%m%d-%H%M%S")
     root.mkdir(parents=True, exist_ok=True)
     cfg_files = {}
@@ -376,12 +416,13 @@ def run_demo(
     atomic_write_json(root / "plan.json", {k: v for k, v in plan.items() if k != "configs"})
     print(
         f"{time.strftime('%H:%M:%S')} plan: {plan['train_s_per_method']:.0f} s of training per "
-        f"learning method, lanes {plan['lanes']}, periodic eval every {plan['eval_every_steps']} steps",
+        f"learning method, lanes {plan['lanes']}, periodic evaluation every "
+        f"{plan['eval_every_steps']} steps",
         flush=True,
     )
     run_dirs = run_jobs(plan["lanes"], cfg_files, root, quiet)
     lv = costs["levels"]
-    notes = [
+    notes = [*tried,
         f"Demo (`mlprl demo`, {demo.minutes:g} min target): equal training wall-time budget of "
         f"{plan['train_s_per_method']:.0f} s per learning method; progressive = "
         + ", ".join(f"{s:.0f} s" for s in plan["progressive_level_seconds"][:1])

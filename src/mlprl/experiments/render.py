@@ -165,6 +165,24 @@ def render_run(
 
 
 def snapshot(run_dir: str | Path, task: str, out_png: str | Path) -> Path:
-    """Fig. 1: the final policy's frame at the end of one episode of ``task`` at the finest level."""
-    path, _ = render_run(run_dir, task, out_png, "finest", None, final_only=True)
-    return path
+    """Fig. 1: the final policy's frame at the end of one episode of ``task`` at the finest
+    level, titled with the run, the task and the episode's reward per step."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    out_png = Path(out_png)
+    raw = out_png.with_name(out_png.stem + "_raw.png")
+    path, summary = render_run(run_dir, task, raw, "finest", None, final_only=True)
+    import imageio.v3 as iio
+
+    frame = iio.imread(path)
+    h, w = frame.shape[:2]
+    fig = Figure(figsize=(max(4.0, 6.0 * w / max(h, 1)), 6.5), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    ax.imshow(frame)
+    ax.axis("off")
+    ax.set_title(f"{Path(run_dir).name}\n{summary}", fontsize=8)
+    fig.savefig(out_png)
+    raw.unlink(missing_ok=True)
+    return out_png

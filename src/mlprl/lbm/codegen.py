@@ -22,6 +22,8 @@ import numpy as np
 from .lattice import LATTICE_NAMES, get_lattice
 
 MODELS = ("bgk", "trt", "rbgk_smagorinsky")
+#: cells per block staged in stack buffers (see :mod:`mlprl.lbm.stack`)
+BLOCK = 64
 _AX = "xyz"
 # constants tuple passed to every cell function, in this order
 CONSTS = ("one", "k3", "k45", "k15", "k9", "half", "cs2", "two", "omega", "omega_m", "tau0",
@@ -197,6 +199,9 @@ def kernel_source(name: str, model: str) -> str:
          "    nrows = nb * nx * ny",
          "    for ch in prange(nchunks):",
          f"        tmp = np.empty(({q}, 1), dtype=fo.dtype)",
+         f"        ib = carray(stack_buffer({q * BLOCK}, fo.dtype), {q * BLOCK})",
+         f"        ob = carray(stack_buffer({q * BLOCK}, fo.dtype), {q * BLOCK})",
+         f"        gb = carray(stack_buffer({3 * BLOCK}, fo.dtype), {3 * BLOCK})",
          "        r0 = ch * nrows // nchunks",
          "        r1 = (ch + 1) * nrows // nchunks",
          "        for r in range(r0, r1):",
@@ -227,19 +232,33 @@ def kernel_source(name: str, model: str) -> str:
           "            g1 = force[fb, 1, fxr, fyr]",
           "            g2 = force[fb, 2, fxr, fyr]"]
 
-    def loads(zm: str, zp: str) -> str:
-        return ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', zm, zp)}]" for i in range(q))
-
     store = "\n".join(f"                d{i}[z] = o[{i}]" for i in range(q))
     cell = f"cell_{tag}"
-    L += ["            if has_force:",
-          "                for z in range(1, nz - 1):",
-          f"                    o = {cell}_f({loads('z - 1', 'z + 1')}, g0[z], g1[z], g2[z], k)",
-          store.replace("                d", "                    d"),
-          "            else:",
-          "                for z in range(1, nz - 1):",
-          f"                    o = {cell}({loads('z - 1', 'z + 1')}, k)",
-          store.replace("                d", "                    d"),
+    ib = lambda i, j="j": f"ib[{i * BLOCK} + {j}]" if i else f"ib[{j}]"  # noqa: E731
+    L += ["            for z0 in range(1, nz - 1, BLOCK):",
+          "                nblk = min(BLOCK, nz - 1 - z0)"]
+    for i in range(q):
+        zsrc = {0: "z0 + j", 1: "z0 + j - 1", -1: "z0 + j + 1"}[int(c[i, 2])]
+        L += ["                for j in range(nblk):",
+              f"                    {ib(i)} = s{i}[{zsrc}]"]
+    ins = ", ".join(ib(i) for i in range(q))
+    outs = "\n".join(f"                        ob[{i * BLOCK} + j] = o[{i}]" for i in range(q))
+    L += ["                if has_force:",
+          "                    for j in range(nblk):",
+          "                        gb[j] = g0[z0 + j]",
+          f"                        gb[{BLOCK} + j] = g1[z0 + j]",
+          f"                        gb[{2 * BLOCK} + j] = g2[z0 + j]",
+          "                    for j in range(nblk):",
+          f"                        o = {cell}_f({ins}, gb[j], gb[{BLOCK} + j], gb[{2 * BLOCK} + j], k)",
+          outs,
+          "                else:",
+          "                    for j in range(nblk):",
+          f"                        o = {cell}({ins}, k)",
+          outs]
+    for i in range(q):
+        L += ["                for j in range(nblk):",
+              f"                    d{i}[z0 + j] = ob[{i * BLOCK} + j]"]
+    L += [
           "            special = rowflag[b, x, y] != 0",
           "            nscan = nz if special else (2 if nz > 1 else 1)",
           "            for e in range(nscan):",
@@ -278,7 +297,7 @@ row kernels, one per lattice x collision model. See :mod:`mlprl.lbm.codegen`.
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import carray, njit, prange
 
 from .codes import (
     FLUID,
@@ -301,6 +320,9 @@ from .codes import (
     SOLID,
 )
 from .kernels_cpu import fix_node, gather_node
+from .stack import stack_buffer
+
+BLOCK = {BLOCK}
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
 _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
@@ -308,7 +330,7 @@ _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
 
 
 def module_source() -> str:
-    parts = [HEADER]
+    parts = [HEADER.replace("{BLOCK}", str(BLOCK))]
     for name in LATTICE_NAMES:
         for model in MODELS:
             parts.append("\n\n" + cell_source(name, model, False))

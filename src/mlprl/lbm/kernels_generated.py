@@ -8,7 +8,7 @@ row kernels, one per lattice x collision model. See :mod:`mlprl.lbm.codegen`.
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import carray, njit, prange
 
 from .codes import (
     FLUID,
@@ -31,6 +31,9 @@ from .codes import (
     SOLID,
 )
 from .kernels_cpu import fix_node, gather_node
+from .stack import stack_buffer
+
+BLOCK = 64
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
 _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
@@ -149,6 +152,9 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(576, fo.dtype), 576)
+        ob = carray(stack_buffer(576, fo.dtype), 576)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -191,30 +197,72 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_bgk_f(s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_bgk(s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j - 1]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j + 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j - 1]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j + 1]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j - 1]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j + 1]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d2q9_bgk_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                else:
+                    for j in range(nblk):
+                        o = cell_d2q9_bgk(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -388,6 +436,9 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(576, fo.dtype), 576)
+        ob = carray(stack_buffer(576, fo.dtype), 576)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -430,30 +481,72 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_trt_f(s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_trt(s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j - 1]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j + 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j - 1]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j + 1]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j - 1]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j + 1]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d2q9_trt_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                else:
+                    for j in range(nblk):
+                        o = cell_d2q9_trt(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -616,6 +709,9 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(576, fo.dtype), 576)
+        ob = carray(stack_buffer(576, fo.dtype), 576)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -658,30 +754,72 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_rbgk_smagorinsky_f(s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_rbgk_smagorinsky(s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j - 1]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j + 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j - 1]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j + 1]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j - 1]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j + 1]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d2q9_rbgk_smagorinsky_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                else:
+                    for j in range(nblk):
+                        o = cell_d2q9_rbgk_smagorinsky(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -904,6 +1042,9 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(1216, fo.dtype), 1216)
+        ob = carray(stack_buffer(1216, fo.dtype), 1216)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -966,50 +1107,132 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d3q19_bgk_f(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d3q19_bgk(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j - 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j + 1]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j - 1]
+                for j in range(nblk):
+                    ib[576 + j] = s9[z0 + j + 1]
+                for j in range(nblk):
+                    ib[640 + j] = s10[z0 + j]
+                for j in range(nblk):
+                    ib[704 + j] = s11[z0 + j - 1]
+                for j in range(nblk):
+                    ib[768 + j] = s12[z0 + j + 1]
+                for j in range(nblk):
+                    ib[832 + j] = s13[z0 + j - 1]
+                for j in range(nblk):
+                    ib[896 + j] = s14[z0 + j + 1]
+                for j in range(nblk):
+                    ib[960 + j] = s15[z0 + j]
+                for j in range(nblk):
+                    ib[1024 + j] = s16[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1088 + j] = s17[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1152 + j] = s18[z0 + j]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d3q19_bgk_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                else:
+                    for j in range(nblk):
+                        o = cell_d3q19_bgk(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
+                for j in range(nblk):
+                    d9[z0 + j] = ob[576 + j]
+                for j in range(nblk):
+                    d10[z0 + j] = ob[640 + j]
+                for j in range(nblk):
+                    d11[z0 + j] = ob[704 + j]
+                for j in range(nblk):
+                    d12[z0 + j] = ob[768 + j]
+                for j in range(nblk):
+                    d13[z0 + j] = ob[832 + j]
+                for j in range(nblk):
+                    d14[z0 + j] = ob[896 + j]
+                for j in range(nblk):
+                    d15[z0 + j] = ob[960 + j]
+                for j in range(nblk):
+                    d16[z0 + j] = ob[1024 + j]
+                for j in range(nblk):
+                    d17[z0 + j] = ob[1088 + j]
+                for j in range(nblk):
+                    d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -1297,6 +1520,9 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(1216, fo.dtype), 1216)
+        ob = carray(stack_buffer(1216, fo.dtype), 1216)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -1359,50 +1585,132 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d3q19_trt_f(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d3q19_trt(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j - 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j + 1]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j - 1]
+                for j in range(nblk):
+                    ib[576 + j] = s9[z0 + j + 1]
+                for j in range(nblk):
+                    ib[640 + j] = s10[z0 + j]
+                for j in range(nblk):
+                    ib[704 + j] = s11[z0 + j - 1]
+                for j in range(nblk):
+                    ib[768 + j] = s12[z0 + j + 1]
+                for j in range(nblk):
+                    ib[832 + j] = s13[z0 + j - 1]
+                for j in range(nblk):
+                    ib[896 + j] = s14[z0 + j + 1]
+                for j in range(nblk):
+                    ib[960 + j] = s15[z0 + j]
+                for j in range(nblk):
+                    ib[1024 + j] = s16[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1088 + j] = s17[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1152 + j] = s18[z0 + j]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d3q19_trt_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                else:
+                    for j in range(nblk):
+                        o = cell_d3q19_trt(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
+                for j in range(nblk):
+                    d9[z0 + j] = ob[576 + j]
+                for j in range(nblk):
+                    d10[z0 + j] = ob[640 + j]
+                for j in range(nblk):
+                    d11[z0 + j] = ob[704 + j]
+                for j in range(nblk):
+                    d12[z0 + j] = ob[768 + j]
+                for j in range(nblk):
+                    d13[z0 + j] = ob[832 + j]
+                for j in range(nblk):
+                    d14[z0 + j] = ob[896 + j]
+                for j in range(nblk):
+                    d15[z0 + j] = ob[960 + j]
+                for j in range(nblk):
+                    d16[z0 + j] = ob[1024 + j]
+                for j in range(nblk):
+                    d17[z0 + j] = ob[1088 + j]
+                for j in range(nblk):
+                    d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -1655,6 +1963,9 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(1216, fo.dtype), 1216)
+        ob = carray(stack_buffer(1216, fo.dtype), 1216)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -1717,50 +2028,132 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d3q19_rbgk_smagorinsky_f(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d3q19_rbgk_smagorinsky(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j - 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j + 1]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j - 1]
+                for j in range(nblk):
+                    ib[576 + j] = s9[z0 + j + 1]
+                for j in range(nblk):
+                    ib[640 + j] = s10[z0 + j]
+                for j in range(nblk):
+                    ib[704 + j] = s11[z0 + j - 1]
+                for j in range(nblk):
+                    ib[768 + j] = s12[z0 + j + 1]
+                for j in range(nblk):
+                    ib[832 + j] = s13[z0 + j - 1]
+                for j in range(nblk):
+                    ib[896 + j] = s14[z0 + j + 1]
+                for j in range(nblk):
+                    ib[960 + j] = s15[z0 + j]
+                for j in range(nblk):
+                    ib[1024 + j] = s16[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1088 + j] = s17[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1152 + j] = s18[z0 + j]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d3q19_rbgk_smagorinsky_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                else:
+                    for j in range(nblk):
+                        o = cell_d3q19_rbgk_smagorinsky(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
+                for j in range(nblk):
+                    d9[z0 + j] = ob[576 + j]
+                for j in range(nblk):
+                    d10[z0 + j] = ob[640 + j]
+                for j in range(nblk):
+                    d11[z0 + j] = ob[704 + j]
+                for j in range(nblk):
+                    d12[z0 + j] = ob[768 + j]
+                for j in range(nblk):
+                    d13[z0 + j] = ob[832 + j]
+                for j in range(nblk):
+                    d14[z0 + j] = ob[896 + j]
+                for j in range(nblk):
+                    d15[z0 + j] = ob[960 + j]
+                for j in range(nblk):
+                    d16[z0 + j] = ob[1024 + j]
+                for j in range(nblk):
+                    d17[z0 + j] = ob[1088 + j]
+                for j in range(nblk):
+                    d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -2049,6 +2442,9 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(1728, fo.dtype), 1728)
+        ob = carray(stack_buffer(1728, fo.dtype), 1728)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -2127,66 +2523,180 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d3q27_bgk_f(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-                    d19[z] = o[19]
-                    d20[z] = o[20]
-                    d21[z] = o[21]
-                    d22[z] = o[22]
-                    d23[z] = o[23]
-                    d24[z] = o[24]
-                    d25[z] = o[25]
-                    d26[z] = o[26]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d3q27_bgk(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-                    d19[z] = o[19]
-                    d20[z] = o[20]
-                    d21[z] = o[21]
-                    d22[z] = o[22]
-                    d23[z] = o[23]
-                    d24[z] = o[24]
-                    d25[z] = o[25]
-                    d26[z] = o[26]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j - 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j + 1]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j - 1]
+                for j in range(nblk):
+                    ib[576 + j] = s9[z0 + j + 1]
+                for j in range(nblk):
+                    ib[640 + j] = s10[z0 + j]
+                for j in range(nblk):
+                    ib[704 + j] = s11[z0 + j - 1]
+                for j in range(nblk):
+                    ib[768 + j] = s12[z0 + j + 1]
+                for j in range(nblk):
+                    ib[832 + j] = s13[z0 + j - 1]
+                for j in range(nblk):
+                    ib[896 + j] = s14[z0 + j + 1]
+                for j in range(nblk):
+                    ib[960 + j] = s15[z0 + j]
+                for j in range(nblk):
+                    ib[1024 + j] = s16[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1088 + j] = s17[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1152 + j] = s18[z0 + j]
+                for j in range(nblk):
+                    ib[1216 + j] = s19[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1280 + j] = s20[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1344 + j] = s21[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1408 + j] = s22[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1472 + j] = s23[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1536 + j] = s24[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1600 + j] = s25[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1664 + j] = s26[z0 + j + 1]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d3q27_bgk_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                        ob[1216 + j] = o[19]
+                        ob[1280 + j] = o[20]
+                        ob[1344 + j] = o[21]
+                        ob[1408 + j] = o[22]
+                        ob[1472 + j] = o[23]
+                        ob[1536 + j] = o[24]
+                        ob[1600 + j] = o[25]
+                        ob[1664 + j] = o[26]
+                else:
+                    for j in range(nblk):
+                        o = cell_d3q27_bgk(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                        ob[1216 + j] = o[19]
+                        ob[1280 + j] = o[20]
+                        ob[1344 + j] = o[21]
+                        ob[1408 + j] = o[22]
+                        ob[1472 + j] = o[23]
+                        ob[1536 + j] = o[24]
+                        ob[1600 + j] = o[25]
+                        ob[1664 + j] = o[26]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
+                for j in range(nblk):
+                    d9[z0 + j] = ob[576 + j]
+                for j in range(nblk):
+                    d10[z0 + j] = ob[640 + j]
+                for j in range(nblk):
+                    d11[z0 + j] = ob[704 + j]
+                for j in range(nblk):
+                    d12[z0 + j] = ob[768 + j]
+                for j in range(nblk):
+                    d13[z0 + j] = ob[832 + j]
+                for j in range(nblk):
+                    d14[z0 + j] = ob[896 + j]
+                for j in range(nblk):
+                    d15[z0 + j] = ob[960 + j]
+                for j in range(nblk):
+                    d16[z0 + j] = ob[1024 + j]
+                for j in range(nblk):
+                    d17[z0 + j] = ob[1088 + j]
+                for j in range(nblk):
+                    d18[z0 + j] = ob[1152 + j]
+                for j in range(nblk):
+                    d19[z0 + j] = ob[1216 + j]
+                for j in range(nblk):
+                    d20[z0 + j] = ob[1280 + j]
+                for j in range(nblk):
+                    d21[z0 + j] = ob[1344 + j]
+                for j in range(nblk):
+                    d22[z0 + j] = ob[1408 + j]
+                for j in range(nblk):
+                    d23[z0 + j] = ob[1472 + j]
+                for j in range(nblk):
+                    d24[z0 + j] = ob[1536 + j]
+                for j in range(nblk):
+                    d25[z0 + j] = ob[1600 + j]
+                for j in range(nblk):
+                    d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -2562,6 +3072,9 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(1728, fo.dtype), 1728)
+        ob = carray(stack_buffer(1728, fo.dtype), 1728)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -2640,66 +3153,180 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d3q27_trt_f(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-                    d19[z] = o[19]
-                    d20[z] = o[20]
-                    d21[z] = o[21]
-                    d22[z] = o[22]
-                    d23[z] = o[23]
-                    d24[z] = o[24]
-                    d25[z] = o[25]
-                    d26[z] = o[26]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d3q27_trt(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-                    d19[z] = o[19]
-                    d20[z] = o[20]
-                    d21[z] = o[21]
-                    d22[z] = o[22]
-                    d23[z] = o[23]
-                    d24[z] = o[24]
-                    d25[z] = o[25]
-                    d26[z] = o[26]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j - 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j + 1]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j - 1]
+                for j in range(nblk):
+                    ib[576 + j] = s9[z0 + j + 1]
+                for j in range(nblk):
+                    ib[640 + j] = s10[z0 + j]
+                for j in range(nblk):
+                    ib[704 + j] = s11[z0 + j - 1]
+                for j in range(nblk):
+                    ib[768 + j] = s12[z0 + j + 1]
+                for j in range(nblk):
+                    ib[832 + j] = s13[z0 + j - 1]
+                for j in range(nblk):
+                    ib[896 + j] = s14[z0 + j + 1]
+                for j in range(nblk):
+                    ib[960 + j] = s15[z0 + j]
+                for j in range(nblk):
+                    ib[1024 + j] = s16[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1088 + j] = s17[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1152 + j] = s18[z0 + j]
+                for j in range(nblk):
+                    ib[1216 + j] = s19[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1280 + j] = s20[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1344 + j] = s21[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1408 + j] = s22[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1472 + j] = s23[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1536 + j] = s24[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1600 + j] = s25[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1664 + j] = s26[z0 + j + 1]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d3q27_trt_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                        ob[1216 + j] = o[19]
+                        ob[1280 + j] = o[20]
+                        ob[1344 + j] = o[21]
+                        ob[1408 + j] = o[22]
+                        ob[1472 + j] = o[23]
+                        ob[1536 + j] = o[24]
+                        ob[1600 + j] = o[25]
+                        ob[1664 + j] = o[26]
+                else:
+                    for j in range(nblk):
+                        o = cell_d3q27_trt(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                        ob[1216 + j] = o[19]
+                        ob[1280 + j] = o[20]
+                        ob[1344 + j] = o[21]
+                        ob[1408 + j] = o[22]
+                        ob[1472 + j] = o[23]
+                        ob[1536 + j] = o[24]
+                        ob[1600 + j] = o[25]
+                        ob[1664 + j] = o[26]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
+                for j in range(nblk):
+                    d9[z0 + j] = ob[576 + j]
+                for j in range(nblk):
+                    d10[z0 + j] = ob[640 + j]
+                for j in range(nblk):
+                    d11[z0 + j] = ob[704 + j]
+                for j in range(nblk):
+                    d12[z0 + j] = ob[768 + j]
+                for j in range(nblk):
+                    d13[z0 + j] = ob[832 + j]
+                for j in range(nblk):
+                    d14[z0 + j] = ob[896 + j]
+                for j in range(nblk):
+                    d15[z0 + j] = ob[960 + j]
+                for j in range(nblk):
+                    d16[z0 + j] = ob[1024 + j]
+                for j in range(nblk):
+                    d17[z0 + j] = ob[1088 + j]
+                for j in range(nblk):
+                    d18[z0 + j] = ob[1152 + j]
+                for j in range(nblk):
+                    d19[z0 + j] = ob[1216 + j]
+                for j in range(nblk):
+                    d20[z0 + j] = ob[1280 + j]
+                for j in range(nblk):
+                    d21[z0 + j] = ob[1344 + j]
+                for j in range(nblk):
+                    d22[z0 + j] = ob[1408 + j]
+                for j in range(nblk):
+                    d23[z0 + j] = ob[1472 + j]
+                for j in range(nblk):
+                    d24[z0 + j] = ob[1536 + j]
+                for j in range(nblk):
+                    d25[z0 + j] = ob[1600 + j]
+                for j in range(nblk):
+                    d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -3016,6 +3643,9 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
+        ib = carray(stack_buffer(1728, fo.dtype), 1728)
+        ob = carray(stack_buffer(1728, fo.dtype), 1728)
+        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -3094,66 +3724,180 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d3q27_rbgk_smagorinsky_f(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1], g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-                    d19[z] = o[19]
-                    d20[z] = o[20]
-                    d21[z] = o[21]
-                    d22[z] = o[22]
-                    d23[z] = o[23]
-                    d24[z] = o[24]
-                    d25[z] = o[25]
-                    d26[z] = o[26]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d3q27_rbgk_smagorinsky(s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-                    d9[z] = o[9]
-                    d10[z] = o[10]
-                    d11[z] = o[11]
-                    d12[z] = o[12]
-                    d13[z] = o[13]
-                    d14[z] = o[14]
-                    d15[z] = o[15]
-                    d16[z] = o[16]
-                    d17[z] = o[17]
-                    d18[z] = o[18]
-                    d19[z] = o[19]
-                    d20[z] = o[20]
-                    d21[z] = o[21]
-                    d22[z] = o[22]
-                    d23[z] = o[23]
-                    d24[z] = o[24]
-                    d25[z] = o[25]
-                    d26[z] = o[26]
+            for z0 in range(1, nz - 1, BLOCK):
+                nblk = min(BLOCK, nz - 1 - z0)
+                for j in range(nblk):
+                    ib[j] = s0[z0 + j]
+                for j in range(nblk):
+                    ib[64 + j] = s1[z0 + j]
+                for j in range(nblk):
+                    ib[128 + j] = s2[z0 + j]
+                for j in range(nblk):
+                    ib[192 + j] = s3[z0 + j - 1]
+                for j in range(nblk):
+                    ib[256 + j] = s4[z0 + j + 1]
+                for j in range(nblk):
+                    ib[320 + j] = s5[z0 + j]
+                for j in range(nblk):
+                    ib[384 + j] = s6[z0 + j]
+                for j in range(nblk):
+                    ib[448 + j] = s7[z0 + j]
+                for j in range(nblk):
+                    ib[512 + j] = s8[z0 + j - 1]
+                for j in range(nblk):
+                    ib[576 + j] = s9[z0 + j + 1]
+                for j in range(nblk):
+                    ib[640 + j] = s10[z0 + j]
+                for j in range(nblk):
+                    ib[704 + j] = s11[z0 + j - 1]
+                for j in range(nblk):
+                    ib[768 + j] = s12[z0 + j + 1]
+                for j in range(nblk):
+                    ib[832 + j] = s13[z0 + j - 1]
+                for j in range(nblk):
+                    ib[896 + j] = s14[z0 + j + 1]
+                for j in range(nblk):
+                    ib[960 + j] = s15[z0 + j]
+                for j in range(nblk):
+                    ib[1024 + j] = s16[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1088 + j] = s17[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1152 + j] = s18[z0 + j]
+                for j in range(nblk):
+                    ib[1216 + j] = s19[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1280 + j] = s20[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1344 + j] = s21[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1408 + j] = s22[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1472 + j] = s23[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1536 + j] = s24[z0 + j + 1]
+                for j in range(nblk):
+                    ib[1600 + j] = s25[z0 + j - 1]
+                for j in range(nblk):
+                    ib[1664 + j] = s26[z0 + j + 1]
+                if has_force:
+                    for j in range(nblk):
+                        gb[j] = g0[z0 + j]
+                        gb[64 + j] = g1[z0 + j]
+                        gb[128 + j] = g2[z0 + j]
+                    for j in range(nblk):
+                        o = cell_d3q27_rbgk_smagorinsky_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                        ob[1216 + j] = o[19]
+                        ob[1280 + j] = o[20]
+                        ob[1344 + j] = o[21]
+                        ob[1408 + j] = o[22]
+                        ob[1472 + j] = o[23]
+                        ob[1536 + j] = o[24]
+                        ob[1600 + j] = o[25]
+                        ob[1664 + j] = o[26]
+                else:
+                    for j in range(nblk):
+                        o = cell_d3q27_rbgk_smagorinsky(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], k)
+                        ob[0 + j] = o[0]
+                        ob[64 + j] = o[1]
+                        ob[128 + j] = o[2]
+                        ob[192 + j] = o[3]
+                        ob[256 + j] = o[4]
+                        ob[320 + j] = o[5]
+                        ob[384 + j] = o[6]
+                        ob[448 + j] = o[7]
+                        ob[512 + j] = o[8]
+                        ob[576 + j] = o[9]
+                        ob[640 + j] = o[10]
+                        ob[704 + j] = o[11]
+                        ob[768 + j] = o[12]
+                        ob[832 + j] = o[13]
+                        ob[896 + j] = o[14]
+                        ob[960 + j] = o[15]
+                        ob[1024 + j] = o[16]
+                        ob[1088 + j] = o[17]
+                        ob[1152 + j] = o[18]
+                        ob[1216 + j] = o[19]
+                        ob[1280 + j] = o[20]
+                        ob[1344 + j] = o[21]
+                        ob[1408 + j] = o[22]
+                        ob[1472 + j] = o[23]
+                        ob[1536 + j] = o[24]
+                        ob[1600 + j] = o[25]
+                        ob[1664 + j] = o[26]
+                for j in range(nblk):
+                    d0[z0 + j] = ob[0 + j]
+                for j in range(nblk):
+                    d1[z0 + j] = ob[64 + j]
+                for j in range(nblk):
+                    d2[z0 + j] = ob[128 + j]
+                for j in range(nblk):
+                    d3[z0 + j] = ob[192 + j]
+                for j in range(nblk):
+                    d4[z0 + j] = ob[256 + j]
+                for j in range(nblk):
+                    d5[z0 + j] = ob[320 + j]
+                for j in range(nblk):
+                    d6[z0 + j] = ob[384 + j]
+                for j in range(nblk):
+                    d7[z0 + j] = ob[448 + j]
+                for j in range(nblk):
+                    d8[z0 + j] = ob[512 + j]
+                for j in range(nblk):
+                    d9[z0 + j] = ob[576 + j]
+                for j in range(nblk):
+                    d10[z0 + j] = ob[640 + j]
+                for j in range(nblk):
+                    d11[z0 + j] = ob[704 + j]
+                for j in range(nblk):
+                    d12[z0 + j] = ob[768 + j]
+                for j in range(nblk):
+                    d13[z0 + j] = ob[832 + j]
+                for j in range(nblk):
+                    d14[z0 + j] = ob[896 + j]
+                for j in range(nblk):
+                    d15[z0 + j] = ob[960 + j]
+                for j in range(nblk):
+                    d16[z0 + j] = ob[1024 + j]
+                for j in range(nblk):
+                    d17[z0 + j] = ob[1088 + j]
+                for j in range(nblk):
+                    d18[z0 + j] = ob[1152 + j]
+                for j in range(nblk):
+                    d19[z0 + j] = ob[1216 + j]
+                for j in range(nblk):
+                    d20[z0 + j] = ob[1280 + j]
+                for j in range(nblk):
+                    d21[z0 + j] = ob[1344 + j]
+                for j in range(nblk):
+                    d22[z0 + j] = ob[1408 + j]
+                for j in range(nblk):
+                    d23[z0 + j] = ob[1472 + j]
+                for j in range(nblk):
+                    d24[z0 + j] = ob[1536 + j]
+                for j in range(nblk):
+                    d25[z0 + j] = ob[1600 + j]
+                for j in range(nblk):
+                    d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):

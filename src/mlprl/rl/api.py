@@ -189,7 +189,7 @@ class MethodConfig:
     stage at each finer level; sac-mr = training at each level. Length = number of levels."""
     filter_steps: int = 1000
     """Progressive: control steps of each filter stage (sac-mr adds them to each finer level).
-    Allowed: >= 0 (0 skips the filter stages)."""
+    Allowed: >= 0; the progressive method needs >= 1 when it has more than one level."""
     sac_steps: int | None = None
     """Plain SAC: control steps at the finest level; None = the progressive total (sum of
     level_steps + filter_steps per finer level). Allowed: >= 1 or None."""

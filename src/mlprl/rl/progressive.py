@@ -492,10 +492,14 @@ class ProgressiveSAC(StagedSACTrainer):
             raise ValueError(
                 f"level_steps must have one entry per level ({m}), got {len(c.level_steps)}"
             )
+        if m > 1 and c.filter_steps < 1:
+            raise ValueError(
+                f"filter_steps must be >= 1 for the progressive method on {m} levels (an untrained"
+                f" filter would feed the base policy arbitrary windows), got {c.filter_steps}"
+            )
         plan = [StagePlan("base", 0, c.level_steps[0])]
         for level in range(1, m):
-            if c.filter_steps > 0:
-                plan.append(StagePlan("filter", level, c.filter_steps))
+            plan.append(StagePlan("filter", level, c.filter_steps))
             plan.append(StagePlan("residual", level, c.level_steps[level]))
         return _with_walls(plan, c)
 

@@ -1,35 +1,45 @@
 """Two-way coupled stepper of the jet task: LBM air around a pinned, rotating box with a jet nozzle.
 
-Jet model: a momentum source. The speed action v sets the jet's momentum flux per unit depth,
-``T = ρ w v²`` (N/m, that of a jet of speed v and width w); every LBM step the nozzle nodes (a
-strip in front of the box's +ξ end face, see :mod:`geometry`) receive the momentum ``T dt``
-along the jet direction ê(θ + φ), shared equally, and the box receives exactly the opposite
-force at the same nodes (Newton's third law), i.e. the torque
-``τ_jet = -Σ_nodes r_n × ΔJ_n = -T (r_c × ê)`` with r_c the nozzle centroid. Momentum enters as
-``f_i += 3 w_i c_i·ΔJ`` (adds ΔJ, keeps mass; the simplest first-order source). A momentum source
-is used rather than an imposed velocity because an equilibrium-forced node next to a no-slip wall
-exchanges an unphysical shear momentum with it (measured larger than the thrust itself on the
-coarse levels); the source leaves all box links real walls and conserves total momentum exactly.
+Jet model: a driven nozzle (mass and momentum source). The nozzle is a strip of fluid nodes in
+front of the box's +ξ end face (:mod:`geometry`). After every LBM step each nozzle node n is set
+to the reference density 1 and the jet velocity ``u_t = v ê(θ + φ) + ω × r_n`` (jet relative to
+the box plus the nozzle's own motion) by adding the mass ``1 − ρ_n`` (at rest) and the momentum
+``ΔJ_n = u_t − Σ_i c_i f_i`` to its populations, ``f_i += w_i (Δρ + 3 c_i·ΔJ_n)`` (the
+non-equilibrium part is kept). The jet's air comes from the box (a fan fed from inside): mass
+enters at the nozzle and leaves through the open faces; holding only the velocity emptied the
+nozzle's first column (density 0.56 at 128x256: nothing feeds it from behind the face). The
+box receives exactly the opposite momentum: the jet torque is ``τ_jet = −Σ_n r_n × ΔJ_n`` (Newton's third
+law), so box + air conserve momentum exactly and the thrust that acts is the one the lattice
+really gave the air; in a steady jet it approaches ρ w v² (continuum torque
+:meth:`JetFlowParams.jet_reaction_torque`).
+
+Rejected alternatives, measured (docs/jfc.md): ``impose_velocity`` (equilibrium) on the nozzle
+nodes with an analytic thrust — the equilibrium-forced nodes next to the no-slip face exchange a
+spurious shear momentum with it that the analytic bookkeeping does not pay for (fluid torque up
+to 13x the jet torque on 32x64); a fixed-thrust source — unbounded speed of the forced fluid
+(0.24 lattice units, then divergence on 256x512 after the jet swung round); a velocity inlet in
+the face itself (Ladd's moving wall with the jet velocity) — its tangential part acts as a
+moving belt, and orifice edge nodes flipping to wall tripled the fluid torque at 128x256.
 
 Per LBM step n (time step dt of the level; lattice units inside the solver):
 
-1. Rasterise the box at its angle θ_n over the fixed body region (:mod:`geometry`): solid mask,
-   moving-wall velocity ``ω_n × r`` at the solid nodes, nozzle mask.
+1. Rasterise the box at its angle θ_n over its bounding rectangle at the previous and the new
+   angle (:meth:`geometry.BodyGeometryLU.step_region`): solid mask, moving-wall velocity
+   ``ω_n × r`` at the solid nodes, nozzle mask.
 2. ``set_solid(mask, wall_velocity, region)``: moving-wall bounce-back on every boundary link,
    refill of nodes the box uncovers (core rule).
 3. ``step()``; the fluid torque on the box from ``momentum_exchange(mask, pivot, region)``
    (moving-body momentum exchange of the core, Wen et al. 2014), converted to N·m/m.
-4. Jet: add the momentum ΔJ to the nozzle nodes' populations (:func:`add_nozzle_momentum`, over
-   the body region only); its reaction torque on the box as above.
+4. Jet (while v > 0): drive the nozzle nodes (:func:`drive_nozzle`, over the region only); its
+   reaction torque as above.
 5. ``I ω_{n+1} = I ω_n + dt (τ_fluid + τ_jet)``, ``θ_{n+1} = θ_n + dt ω_{n+1}``
    (:class:`mlprl.bodies.box.PinnedBox`).
 
 The coupling is explicit (staggered): the torque of step n drives the box to step n+1. It is stable
-because the air's added moment of inertia is a few per cent of the box's (see docs/jfc.md). The
-body update touches only the body's bounding rectangle at the old and new angle (numba
-kernels, O(body) per step; :meth:`geometry.BodyGeometryLU.step_region`). On ``cuda`` the
-populations are not a host view, so the jet enters through the core's Guo body force instead,
-set once per control step on the nozzle nodes of the control step's start (documented lag).
+because the air's added moment of inertia is under 1 % of the box's (see docs/jfc.md). The body
+update touches only the body's bounding rectangle (O(body) per step). On ``cuda`` the populations
+are not a host view: there the jet uses the core's ``impose_velocity`` on the nozzle nodes (set
+once per control step) and the continuum reaction torque, an approximation (see docs/jfc.md).
 """
 
 from __future__ import annotations
@@ -50,22 +60,43 @@ FACES_2D = ("x0", "x1", "y0", "y1")
 
 
 @numba.njit(cache=True)
-def add_nozzle_momentum(f, nozzle, i0, i1, j0, j1, c, w, jx, jy):
-    """Add momentum (jx, jy) to every nozzle node in ``[i0,i1) x [j0,j1)`` of ``f`` (q, nx, ny).
+def drive_nozzle(f, nozzle, i0, i1, j0, j1, cx, cy, c, w, rho_jet, jet_ux, jet_uy, omega_lu):
+    """Drive the nozzle nodes of ``f`` (q, nx, ny) in ``[i0,i1) x [j0,j1)`` to the jet state.
 
-    ``f_i += 3 w_i (c_i · J)``: the density is unchanged (Σ w_i c_i = 0) and the momentum grows by
-    exactly J (Σ 3 w_i c_i c_i = I on D2Q9). Returns the number of nodes changed.
+    Node n (offset (dx, dy) from the pivot (cx, cy)) gets the mass ``Δρ = ρ_jet − ρ`` at rest and
+    the momentum ``ΔJ = ρ_jet u_t − Σ c_i f_i`` with ``u_t = (jet_ux − ω dy, jet_uy + ω dx)``:
+    ``f_i += w_i (Δρ + 3 c_i·ΔJ)`` (Σ w_i c_i = 0, Σ 3 w_i c_i c_i = I on D2Q9), so afterwards
+    its density is ρ_jet and its momentum ρ_jet u_t, non-equilibrium part kept. Returns the
+    momentum and angular momentum about the pivot given to the air,
+    ``(Σ ΔJx, Σ ΔJy, Σ (dx ΔJy − dy ΔJx))``, lattice units.
     """
     q = f.shape[0]
-    count = 0
+    total_x = 0.0
+    total_y = 0.0
+    total_z = 0.0
     for i in range(i0, i1):
+        dxn = i - cx
         for j in range(j0, j1):
             if not nozzle[i, j]:
                 continue
-            count += 1
+            dyn = j - cy
+            rho = 0.0
+            mx = 0.0
+            my = 0.0
             for k in range(q):
-                f[k, i, j] += 3.0 * w[k] * (c[k, 0] * jx + c[k, 1] * jy)
-    return count
+                fk = f[k, i, j]
+                rho += fk
+                mx += c[k, 0] * fk
+                my += c[k, 1] * fk
+            drho = rho_jet - rho
+            djx = rho_jet * (jet_ux - omega_lu * dyn) - mx
+            djy = rho_jet * (jet_uy + omega_lu * dxn) - my
+            for k in range(q):
+                f[k, i, j] += w[k] * (drho + 3.0 * (c[k, 0] * djx + c[k, 1] * djy))
+            total_x += djx
+            total_y += djy
+            total_z += dxn * djy - dyn * djx
+    return total_x, total_y, total_z
 
 
 @dataclass
@@ -143,13 +174,9 @@ class JetBoxCoupling:
         self.wall_velocity = np.zeros((2, *shape), dtype=dtype)
         self.nozzle = np.zeros(shape, dtype=bool)
         self._nozzle_count = 0
-        self._nozzle_sum = (0.0, 0.0)
         self._mask_angle = 0.0
-        self._force_nozzle = (0, (0.0, 0.0), 0.0, 0.0)
         self.jet_speed_m_s = 0.0
         self.jet_deflection_rad = 0.0
-        # force per unit depth (N/m) = force_lu * this
-        self._force_to_pu = params.air_density_kg_m3 * spec.dx_m**3 / spec.dt_s**2
         self.reset()
 
     # -- state ------------------------------------------------------------------------------
@@ -158,7 +185,8 @@ class JetBoxCoupling:
         self.box.reset(angle_rad, angular_velocity_rad_s)
         self.jet_speed_m_s = 0.0
         self.jet_deflection_rad = 0.0
-        self.sim.force = None
+        if not self._host_source:
+            self.sim.impose_velocity(None)
         self._rasterise()
         # mask first, then the rest state everywhere: nodes the previous episode's box covered
         # must not be refilled with its old wall velocity
@@ -174,8 +202,6 @@ class JetBoxCoupling:
             "jet_deflection_rad": self.jet_deflection_rad,
             "mask_angle": self._mask_angle,
             "nozzle_count": self._nozzle_count,
-            "nozzle_sum": self._nozzle_sum,
-            "force_nozzle": self._force_nozzle,
             "solid": self.solid.copy(),
             "wall_velocity": self.wall_velocity.copy(),
             "nozzle": self.nozzle.copy(),
@@ -193,8 +219,6 @@ class JetBoxCoupling:
         self.jet_deflection_rad = float(state["jet_deflection_rad"])
         self._mask_angle = float(state["mask_angle"])
         self._nozzle_count = int(state["nozzle_count"])
-        self._nozzle_sum = tuple(state["nozzle_sum"])
-        self._force_nozzle = tuple(state["force_nozzle"])
         self.solid[:] = state["solid"]
         self.wall_velocity[:] = state["wall_velocity"]
         self.nozzle[:] = state["nozzle"]
@@ -213,19 +237,13 @@ class JetBoxCoupling:
             0.5 * p.domain_y_m + lever * math.sin(th),
         )
 
-    def jet_force_lu(self) -> tuple[float, float]:
-        """Total jet force on the air per LBM step (lattice units, global axes)."""
-        thrust_lu = self.params.jet_thrust_n_per_m(self.jet_speed_m_s) / self._force_to_pu
-        direction = self.jet_direction_rad
-        return thrust_lu * math.cos(direction), thrust_lu * math.sin(direction)
-
     # -- stepping ---------------------------------------------------------------------------
     def _rasterise(self, region=None) -> None:
         """Rasterise at the box's current angle over ``region`` (default: the fixed full region)."""
         g = self.geometry
         r = self.region if region is None else region
         self._mask_angle = self.box.angle_rad
-        n_solid, n_noz, sx, sy = rasterise_body(
+        _, n_noz = rasterise_body(
             self.solid,
             self.wall_velocity,
             self.nozzle,
@@ -243,19 +261,19 @@ class JetBoxCoupling:
             g.nozzle_half_width,
         )
         self._nozzle_count = int(n_noz)
-        self._nozzle_sum = (float(sx), float(sy))
 
-    def _set_cuda_force(self, jet_on: bool) -> None:
-        """Jet as the core's Guo body force on the current nozzle nodes (held for a control step)."""
-        fx, fy = self.jet_force_lu()
-        self._force_nozzle = (self._nozzle_count, self._nozzle_sum, fx, fy)
+    def _jet_velocity_lu(self) -> tuple[float, float]:
+        v_lu = self.jet_speed_m_s * self.spec.dt_s / self.spec.dx_m
+        direction = self.jet_direction_rad
+        return v_lu * math.cos(direction), v_lu * math.sin(direction)
+
+    def _impose_cuda_jet(self, jet_on: bool) -> None:
+        """cuda: jet as the core's imposed velocity on the current nozzle nodes (one control step)."""
         if not jet_on or self._nozzle_count == 0:
-            self.sim.force = None
+            self.sim.impose_velocity(None)
             return
-        force = np.zeros((2, *self.spec.grid), dtype=np.float64)
-        force[0][self.nozzle] = fx / self._nozzle_count
-        force[1][self.nozzle] = fy / self._nozzle_count
-        self.sim.force = force
+        ux, uy = self._jet_velocity_lu()
+        self.sim.impose_velocity(self.nozzle, (ux, uy))
 
     def advance(self, deflection_rad: float, speed_m_s: float) -> ControlStepRecord:
         """One control step with the jet at deflection φ (rad, relative to the box) and speed v."""
@@ -268,16 +286,18 @@ class JetBoxCoupling:
         self.jet_deflection_rad = float(deflection_rad)
         sim, box, dt, units = self.sim, self.box, self.spec.dt_s, self.units
         jet_on = self.jet_speed_m_s > 0.0
+        g = self.geometry
+        c_lu, w_lu = self._c, self._w
         updates0 = sim.node_updates
         fluid_impulse = jet_impulse = 0.0
         steps = 0
         diverged = False
         if not self._host_source:
             self._rasterise()
-            self._set_cuda_force(jet_on)
+            self._impose_cuda_jet(jet_on)
         for _ in range(self.spec.lbm_steps_per_control_step):
             # the step region covers the previous mask (cleared) and the new one (written)
-            r = self.geometry.step_region(self.spec.grid, self._mask_angle, box.angle_rad)
+            r = g.step_region(self.spec.grid, self._mask_angle, box.angle_rad)
             region = r.slices
             self._rasterise(r)
             sim.set_solid(self.solid, self.wall_velocity, region=region)
@@ -290,17 +310,17 @@ class JetBoxCoupling:
             _, torque_lu = sim.momentum_exchange(self.solid, self.pivot_lu, region=region)
             tau_fluid = units.torque_to_pu(float(torque_lu))
             tau_jet = 0.0
-            if self._host_source:
-                n, (sx, sy) = self._nozzle_count, self._nozzle_sum
-                fx, fy = self.jet_force_lu()
-            else:
-                n, (sx, sy), fx, fy = self._force_nozzle
-            if jet_on and n > 0:
-                if self._host_source:
-                    add_nozzle_momentum(sim.f, self.nozzle, r.i0, r.i1, r.j0, r.j1, self._c,
-                                        self._w, fx / n, fy / n)
-                # torque of the force on the air about the pivot: Σ r_n × (F/n); box gets minus
-                tau_jet = -units.torque_to_pu((sx * fy - sy * fx) / n)
+            if jet_on and self._host_source:
+                jet_ux, jet_uy = self._jet_velocity_lu()
+                _, _, moment_lu = drive_nozzle(
+                    sim.f, self.nozzle, r.i0, r.i1, r.j0, r.j1, g.cx, g.cy, c_lu, w_lu,
+                    1.0, jet_ux, jet_uy, box.angular_velocity_rad_s * dt,
+                )
+                tau_jet = -units.torque_to_pu(moment_lu)
+            elif jet_on:
+                tau_jet = self.params.jet_reaction_torque(
+                    self.jet_speed_m_s, self.jet_deflection_rad
+                )
             if not (math.isfinite(tau_fluid) and math.isfinite(tau_jet)):
                 diverged = True
                 break

@@ -25,8 +25,8 @@ class JetFlowControlEnv(gym.Env):
     ## Description
     A rigid box (0.2 m x 0.1 m, 2 kg per metre of depth) is pinned at its centre in the middle of
     a 1 m x 2 m domain of air (ρ = 1.225 kg/m³, μ = 1.81e-5 kg/(m·s)) and can only rotate. A nozzle
-    on its right (+ξ) end face blows a jet 0.04 m wide; its direction relative to the box and its
-    speed are the actions. The air is simulated by the lattice Boltzmann solver (D2Q9, LES collision
+    on its right (+ξ) end face (a driven 0.04 m x 0.04 m strip of air, fed from the box) blows a
+    jet; its direction relative to the box and its speed are the actions. The air is simulated by the lattice Boltzmann solver (D2Q9, LES collision
     ``rbgk_smagorinsky``) two-way coupled with the box every LBM step: the box's rotation moves its
     walls, and the fluid torque (momentum exchange) plus the jet reaction turn the box. All four
     faces are open (fixed-pressure) so the jet's mass leaves the domain. The set-up is
@@ -36,8 +36,9 @@ class JetFlowControlEnv(gym.Env):
 
     ## Action Space
     ``Box(-1, 1, (2,), float32)``. ``action[0]``: jet deflection φ = -action[0] * 60° from the box's
-    +ξ axis, so that positive actions turn the box counter-clockwise (positive angle): the reaction
-    torque is ``(L/2) ρ w v² sin(action[0] * 60°)``. ``action[1]``: jet speed
+    +ξ axis, so that positive actions turn the box counter-clockwise (positive angle; steady
+    reaction torque about ``l ρ v² (w cos φ + d |sin φ|) |sin φ|``, see docs/jfc.md).
+    ``action[1]``: jet speed
     ``v = (action[1] + 1) / 2 * 5 m/s`` (-1 = off, +1 = 5 m/s). Out-of-range entries are clipped
     to [-1, 1] (the clipped action enters the reward and the observation); NaN or infinite entries
     raise ValueError.

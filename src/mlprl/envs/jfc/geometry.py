@@ -13,8 +13,9 @@ Box frame: ``ξ = dx cos θ + dy sin θ`` (along the long axis), ``η = -dx sin 
   mirror of the mask at -θ.
 - Wall velocity at solid nodes: the rigid rotation ``ω × r = (-ω dy, ω dx)`` (lattice units).
 - Nozzle: fluid nodes with ``L/2 < ξ <= L/2 + depth`` and ``|η| <= w/2``: a strip in front of the
-  +ξ end face, on the box's axis (the mirror line at θ = 0), where the jet's momentum enters the
-  air (:mod:`coupling`).
+  +ξ end face, on the box's axis (the mirror line at θ = 0), where the jet is driven
+  (:mod:`coupling`). (A strip turned with the jet was tried: on 32x64 its 1.3-cell width
+  rasterises badly at large deflections and the levels disagreed far more.)
 
 Regions. :meth:`BodyGeometryLU.region` is the fixed node rectangle containing the disc swept by
 box and nozzle at every angle (plus a two-cell margin). Each LBM step works on a tighter one,
@@ -156,15 +157,12 @@ def rasterise_body(
 
     Arrays are full-grid: ``solid``/``nozzle`` bool (nx, ny), ``wall_velocity`` (2, nx, ny).
     ``omega_lu`` is the angular velocity in radians per LBM step. Returns (solid count, nozzle
-    count, x sum, y sum) in the region, the sums over nozzle nodes of their offsets from the pivot
-    (node units), so that the nozzle centroid is (x sum, y sum) / count.
+    count).
     """
     c = math.cos(angle)
     s = math.sin(angle)
     n_solid = 0
     n_nozzle = 0
-    sum_x = 0.0
-    sum_y = 0.0
     for i in range(i0, i1):
         dxn = i - cx
         for j in range(j0, j1):
@@ -172,28 +170,24 @@ def rasterise_body(
             xi = dxn * c + dyn * s
             eta = -(dxn * s) + dyn * c
             inside = abs(xi) <= half_length and abs(eta) <= half_height
-            rot_x = -(omega_lu * dyn)
-            rot_y = omega_lu * dxn
             solid[i, j] = inside
             if inside:
-                wall_velocity[0, i, j] = rot_x
-                wall_velocity[1, i, j] = rot_y
+                wall_velocity[0, i, j] = -(omega_lu * dyn)
+                wall_velocity[1, i, j] = omega_lu * dxn
                 n_solid += 1
+                nozzle[i, j] = False
             else:
                 wall_velocity[0, i, j] = 0.0
                 wall_velocity[1, i, j] = 0.0
-            noz = (
-                (not inside)
-                and xi > half_length
-                and xi <= half_length + nozzle_depth
-                and abs(eta) <= nozzle_half_width
-            )
-            nozzle[i, j] = noz
-            if noz:
-                n_nozzle += 1
-                sum_x += dxn
-                sum_y += dyn
-    return n_solid, n_nozzle, sum_x, sum_y
+                noz = (
+                    xi > half_length
+                    and xi <= half_length + nozzle_depth
+                    and abs(eta) <= nozzle_half_width
+                )
+                nozzle[i, j] = noz
+                if noz:
+                    n_nozzle += 1
+    return n_solid, n_nozzle
 
 
 def rasterise_body_reference(

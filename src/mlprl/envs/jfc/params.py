@@ -32,9 +32,9 @@ class JetFlowParams:
     box: BoxParams = field(default_factory=BoxParams)
     """The pinned box (0.2 m x 0.1 m, 2 kg/m); pivot at the domain centre."""
     nozzle_width_m: float = 0.04
-    """Jet width across its axis (η extent of the nozzle cells); the thrust uses this width."""
+    """Width (η extent) of the driven nozzle strip in front of the box's +ξ end face."""
     nozzle_depth_m: float = 0.04
-    """Length of the nozzle cell strip outside the box's +ξ end face (velocity imposed there)."""
+    """Length (ξ extent) of the driven nozzle strip outside the +ξ end face."""
     jet_speed_max_m_s: float = 5.0
     """Jet speed (relative to the nozzle) at action[1] = +1; action[1] = -1 is jet off."""
     jet_direction_max_rad: float = math.radians(60.0)
@@ -86,28 +86,24 @@ class JetFlowParams:
         """Distance from the pivot to the centre of the nozzle strip, L/2 + depth/2."""
         return 0.5 * self.box.length_m + 0.5 * self.nozzle_depth_m
 
-    @property
-    def body_radius_m(self) -> float:
-        """Radius of the disc that contains the box and its nozzle strip at any angle."""
-        reach = 0.5 * self.box.length_m + self.nozzle_depth_m
-        return max(
-            math.hypot(0.5 * self.box.length_m, 0.5 * self.box.height_m),
-            math.hypot(reach, 0.5 * self.nozzle_width_m),
+    def jet_thrust_n_per_m(self, speed_m_s: float, deflection_rad: float = 0.0) -> float:
+        """Steady momentum flux of the driven strip per unit depth (N/m), continuum estimate:
+        air leaves the w x depth strip at speed v through its projected width
+        ``w cos φ + depth |sin φ|``, so ``T = ρ v² (w cos φ + depth |sin φ|)`` (ρ w v² at φ = 0)."""
+        width = self.nozzle_width_m * math.cos(deflection_rad) + self.nozzle_depth_m * abs(
+            math.sin(deflection_rad)
         )
-
-    def jet_thrust_n_per_m(self, speed_m_s: float) -> float:
-        """Momentum flux of the jet per unit depth, ρ w v² (N/m); the box feels minus this."""
-        return self.air_density_kg_m3 * self.nozzle_width_m * speed_m_s**2
+        return self.air_density_kg_m3 * width * speed_m_s**2
 
     def jet_reaction_torque(self, speed_m_s: float, deflection_rad: float) -> float:
-        """Reaction torque of the jet on the box about the pivot (N·m/m), continuum value.
+        """Reaction torque of a steady jet on the box about the pivot (N·m/m), continuum estimate.
 
-        The jet's momentum enters in the nozzle strip centred at ``r = l ê_ξ`` (l =
-        :attr:`nozzle_lever_m`) along ``ê(θ + φ)``; the reaction force is ``-ρ w v² ê(θ + φ)``,
-        whose torque is ``-l ρ w v² sin φ`` (independent of θ). The env applies the same force
-        at the rasterised nozzle nodes, whose centroid approaches ``l ê_ξ`` as the grid refines.
+        The reaction force ``-T ê(θ + φ)`` acts through the strip's centre ``l ê_ξ``
+        (l = :attr:`nozzle_lever_m`), torque ``-l T sin φ`` (independent of θ). The env applies
+        the lattice's actual reaction (:mod:`coupling`); this is its steady continuum estimate.
         """
-        return -self.nozzle_lever_m * self.jet_thrust_n_per_m(speed_m_s) * math.sin(deflection_rad)
+        thrust = self.jet_thrust_n_per_m(speed_m_s, deflection_rad)
+        return -self.nozzle_lever_m * thrust * math.sin(deflection_rad)
 
 
 @dataclass(frozen=True)
