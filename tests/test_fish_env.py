@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from mlprl.envs.fish.env import PROPRIO_DIM, TASK_DIM, FishCruisingEnv
-from mlprl.envs.fish.gaits import travelling_wave
+from mlprl.envs.fish.gaits import tail_beat
 from mlprl.envs.fish.ladders import LADDERS, get_ladder
 from mlprl.envs.fish.tasks import TASK_SETS, get_task_set
 
@@ -109,7 +109,7 @@ def test_momentum_balance_and_mirrored_gait():
     for mirror in (False, True):
         env.reset(seed=0)
         for k in range(4):
-            _, _, _, _, info = env.step(travelling_wave(k, mirror=mirror))
+            _, _, _, _, info = env.step(tail_beat(k, mirror=mirror))
             st = env.coupling.stats
             spread, body = np.array(st.spread_force_lu), np.array(st.body_force_lu)
             assert np.abs(spread + body).max() <= 1e-9 * max(np.abs(body).max(), 1e-30)
@@ -144,7 +144,7 @@ def test_render_top_view():
     for kw in (dict(ladder="level0"), dict(level_config=SMALL25)):
         env = FishCruisingEnv(render_mode="rgb_array", **kw)
         env.reset(seed=0)
-        env.step(travelling_wave(0))
+        env.step(tail_beat(0))
         img = env.render()
         assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
         assert img.std() > 0

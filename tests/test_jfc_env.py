@@ -145,6 +145,26 @@ def test_observation_info_and_reward_terms(coarse_env):
     assert not terminated and not truncated
 
 
+def test_divergence_ends_episode_with_finite_observation(coarse_env, monkeypatch):
+    """A solver divergence is a pre-exit: terminated, info["diverged"], finite observation."""
+    from mlprl.errors import SimulationDiverged
+
+    env = coarse_env
+    env.reset(seed=0, options={"goal": 0.2})
+    env.step(np.array([0.5, 1.0]))
+
+    def blow_up(n=1):
+        raise SimulationDiverged("forced", 0)
+
+    monkeypatch.setattr(env.coupling.sim, "step", blow_up)
+    obs, reward, terminated, truncated, info = env.step(np.array([0.5, 1.0]))
+    assert terminated and info["diverged"] and info["lbm_steps"] == 0
+    assert np.all(np.isfinite(obs["proprio"])) and np.all(np.isfinite(obs["task"]))
+    assert math.isfinite(reward)
+    monkeypatch.undo()
+    env.reset(seed=0)
+
+
 def test_history_window_gives_paper_state_dimension():
     env = HistoryWindow(JetFlowControlEnv(grid=TINY[0]), length=8)
     obs, _ = env.reset(seed=0)

@@ -79,3 +79,14 @@ def test_cavity_matches_ghia_bgk(reynolds):
     dev_u, dev_v, _ = _run_cavity(reynolds, "bgk")
     assert dev_u < 0.02, f"u deviation {dev_u:.4f}"
     assert dev_v < 0.02, f"v deviation {dev_v:.4f}"
+
+
+def test_cavity_re1000_trt_matches_ghia_and_lbmpy():
+    """TRT (magic parameter of the core) at Re 1000, same set-up and reference as above.
+
+    Bar: no worse than lbmpy 2.0's TRT on this set-up (issue 2: 0.008 in u, 0.012 in v). TRT
+    removes BGK's viscosity-dependent wall slip, so it must also beat the 0.02 bar.
+    """
+    dev_u, dev_v, _ = _run_cavity(1000, "trt")
+    assert dev_u < 0.008, f"u deviation {dev_u:.4f}"
+    assert dev_v < 0.012, f"v deviation {dev_v:.4f}"

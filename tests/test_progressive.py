@@ -340,3 +340,30 @@ def test_short_progressive_run_improves_over_random() -> None:
     learned = _evaluate(method.act, facs[-1], goal)
     assert learned >= random_ret + 150.0, (learned, random_ret)
     assert math.isfinite(learned)
+
+
+def _filter_grad(method, obs, critic_in):
+    """d J_pi / d filters[0] with a given critic-input function (fixed sampling noise)."""
+    pol, sac = method.policy, method.learner
+    a, logp = pol.sample(obs, torch.Generator().manual_seed(0))
+    q = sac.critic(critic_in(obs), a).min(0).values
+    return torch.autograd.grad((sac.alpha * logp - q).mean(), pol.filter_parameters(0))
+
+
+def test_filter_gets_actor_gradient_only_through_the_action_by_default() -> None:
+    """With ``critic_input_grad=False`` (default) the filter's J_pi gradient equals the one
+    computed with a detached critic input; with True it also flows through the critic's input
+    (and then differs)."""
+    from mlprl.rl.api import FilterConfig
+
+    same = {}
+    for flag in (False, True):
+        cfg = _config(level_steps=(30, 10, 10), filter=FilterConfig(critic_input_grad=flag))
+        method = make_method("progressive", make_toy_ladder(LADDER3, max_episode_steps=25), cfg)
+        method.train(_stop_at(45))  # inside the first filter stage
+        assert method.stage_plan[method.stage_index].kind == "filter"
+        obs = method.buffer.batch_at(np.arange(8)).obs
+        hooked = _filter_grad(method, obs, method.learner.critic_obs_fn)
+        detached = _filter_grad(method, obs, lambda o, m=method: m.policy.filtered_obs(o).detach())
+        same[flag] = all(torch.equal(h, d) for h, d in zip(hooked, detached, strict=True))
+    assert same == {False: True, True: False}

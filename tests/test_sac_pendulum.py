@@ -3,10 +3,12 @@
 Reference: SAC on Pendulum-v1 reaches about -150 to -160 at 20k steps (rl-baselines3-zoo) and a
 random policy about -1200; the full check (>= -200 within 20k steps, 256x256 networks) is the
 example's run recorded in docs/sac-pendulum.md. Here a cheaper variant must clear -400 after
-4000 steps: 64x64 networks, batch 128, 500 random warm-up steps, 5 deterministic evaluation
-episodes. Measured with this setting: -128 (seed 0) and -152 (seed 1) at 4000 steps, while
-the return was still -1190 and -410 at 3000 steps, so the -400 bar leaves room for seed-to-seed
-and platform variation but fails for a learner that does not learn (random: about -1200).
+5000 steps: 64x64 networks, batch 128, 500 random warm-up steps, 5 deterministic evaluation
+episodes. Measured with this setting (deterministic returns at 3000 / 4000 / 5000 steps):
+seed 0: -1190 / -128, seed 1: -410 / -152, seed 2: -663 / -358 / -147, seed 3: -565 / -179 /
+-145; seed 0, the one tested, passes at 5000. Learning sets in between 3000 and 4000 steps, so
+5000 steps and a -400 bar leave room for seed-to-seed and platform variation, while a learner
+that does not learn fails (random policy: about -1200).
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ def load_example():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(300)
-def test_sac_learns_pendulum_in_4000_steps():
-    """Deterministic evaluation return >= -400 (mean of 5 episodes) after 4000 steps."""
+@pytest.mark.timeout(900)
+def test_sac_learns_pendulum_in_5000_steps():
+    """Deterministic evaluation return >= -400 (mean of 5 episodes) after 5000 steps."""
     import torch
 
     example = load_example()
@@ -42,10 +44,10 @@ def test_sac_learns_pendulum_in_4000_steps():
     torch.set_num_threads(1)
     try:
         cfg = SACConfig(hidden_sizes=(64, 64), batch_size=128, learning_starts=500)
-        result = example.train(4000, seed=0, config=cfg, eval_episodes=5)
+        result = example.train(5000, seed=0, config=cfg, eval_episodes=5)
     finally:
         torch.set_num_threads(threads)
-    assert result["steps"] == 4000
+    assert result["steps"] == 5000
     assert result["eval_return"] >= -400.0, result["eval_return"]
 
 

@@ -119,6 +119,10 @@ def test_early_exit_and_invalid_input() -> None:
         ToyAttitudeEnv(level=5)
     with pytest.raises(ValueError, match="ladder"):
         ToyAttitudeEnv(ladder="huge")
+    with pytest.raises(ValueError, match="viscosity_m2s"):
+        ToyAttitudeParams(viscosity_m2s=-1.0)
+    with pytest.raises(ValueError, match="stability_factor"):
+        ToyAttitudeParams(stability_factor=0.6)
 
 
 def test_ladder_factories_are_windowed_and_seeded() -> None:

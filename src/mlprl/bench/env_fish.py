@@ -1,8 +1,8 @@
 """Cost of one control step (0.2 s) of the fish environment at each level of a ladder.
 
 For every level: build the env, reset, run one warm-up control step (numba compilation, caches)
-with the documented travelling-wave gait, then time ``repeats`` further control steps and report
-the median wall seconds, the lattice-node updates per control step (``info["lattice_updates"]``),
+with the documented tail-beat gait (:mod:`mlprl.envs.fish.gaits`), then time ``repeats`` further
+control steps and report the median wall seconds, the lattice-node updates per control step (``info["lattice_updates"]``),
 the lattice updates per second (MLUPS) and the ratio of each level's cost to the previous one's
 (expected 2^4 = 16 for a 2x refinement in 3-D with acoustic scaling; the MuJoCo-model level has
 no lattice and reports 0 updates).
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mlprl.envs.fish.gaits import travelling_wave
+from mlprl.envs.fish.gaits import tail_beat
 from mlprl.envs.fish.ladders import get_ladder
 
 
@@ -31,13 +31,13 @@ def run_env_bench(ladder: str = "cpu", device: str = "cpu", repeats: int = 5) ->
     levels = get_ladder(ladder)
     rows: list[dict[str, Any]] = []
     for index, level in enumerate(levels):
-        env = FishCruisingEnv(ladder=ladder, level=index, device=device)
+        env = FishCruisingEnv(ladder=ladder, level=index, sim_device=device)
         env.reset(seed=0)
-        env.step(travelling_wave(0))
+        env.step(tail_beat(0))
         times, updates = [], []
         for k in range(1, repeats + 1):
             t0 = time.perf_counter()
-            _, _, terminated, _, info = env.step(travelling_wave(k))
+            _, _, terminated, _, info = env.step(tail_beat(k))
             times.append(time.perf_counter() - t0)
             updates.append(info["lattice_updates"])
             if terminated:
@@ -80,7 +80,7 @@ def run_env_bench(ladder: str = "cpu", device: str = "cpu", repeats: int = 5) ->
             "cpus": os.cpu_count(),
             "numba_threads": _numba_threads(),
         },
-        "gait": "travelling_wave (mlprl.envs.fish.gaits)",
+        "gait": "tail_beat (mlprl.envs.fish.gaits)",
         "numpy": np.__version__,
     }
 
@@ -94,7 +94,7 @@ def _numba_threads() -> int:
 def compare_levels(
     ladder: str = "cpu3", steps: int = 25, device: str = "cpu", mirror: bool = False
 ) -> dict[str, Any]:
-    """Run the same open-loop travelling-wave gait at every level of ``ladder`` and compare.
+    """Run the same open-loop tail-beat gait at every level of ``ladder`` and compare.
 
     Returns per level the trajectory (head centre of mass x, y and heading after every control
     step), the mean forward speed over seconds 2 to 5 (if ``steps >= 25``), and for every pair
@@ -106,12 +106,12 @@ def compare_levels(
     levels = get_ladder(ladder)
     runs: list[dict[str, Any]] = []
     for index, level in enumerate(levels):
-        env = FishCruisingEnv(ladder=ladder, level=index, device=device)
+        env = FishCruisingEnv(ladder=ladder, level=index, sim_device=device)
         env.reset(seed=0)
         xy, yaw, joints = [], [], []
         t0 = time.perf_counter()
         for k in range(steps):
-            _, _, terminated, _, info = env.step(travelling_wave(k, mirror=mirror))
+            _, _, terminated, _, info = env.step(tail_beat(k, mirror=mirror))
             xy.append(env.head_position_m.tolist())
             yaw.append(env.heading_rad)
             joints.append(env.data.qpos[3:].tolist())

@@ -22,7 +22,7 @@ Why the levels differ (the same reasons as in the LBM tasks). Level k resolves t
 ``cells`` radial cells (ladder ``(16, 32, 64)``); the explicit scheme is stable only for
 ``dt <= 0.45 dr^2 / nu``, so halving dr quadruples the sub-steps per control step. Cost per control
 step = cells x sub-steps (reported as ``info["lattice_updates"]``: fluid-cell updates, the analogue
-of lattice-node updates) grows about 6-8x per level. Fidelity: the Stokes boundary layer
+of lattice-node updates) grows 6-7x per level. Fidelity: the Stokes boundary layer
 ``sqrt(nu t)`` over one control step (about 14 mm) is resolved by only ~0.7 cells at 16 cells and
 ~3 cells at 64 cells, so coarse levels misjudge the wall shear, i.e. the drag torque, and the
 trajectories converge as cells grow (tested).
@@ -103,6 +103,57 @@ class ToyAttitudeParams:
     """Weight of the action smoothness penalty ||a_t - a_{t-1}||^2."""
     w_stable: float = 1.0
     """Stabilisation bonus per control step within the stable band."""
+
+    def __post_init__(self) -> None:
+        positive = (
+            "radius_m",
+            "inertia_kgm2",
+            "density_kgm3",
+            "viscosity_m2s",
+            "jet_speed_max_ms",
+            "actuator_lag_s",
+            "control_dt_s",
+            "angle_scale_rad",
+            "angular_velocity_scale_rads",
+            "integral_scale_rad",
+            "error_bound_rad",
+            "stable_band_rad",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"ToyAttitudeParams.{name} must be finite and > 0, got {value}")
+        if not self.outer_radius_m > self.radius_m:
+            raise ValueError(
+                f"ToyAttitudeParams.outer_radius_m must be > radius_m ({self.radius_m}),"
+                f" got {self.outer_radius_m}"
+            )
+        if not 0 < self.jet_direction_max_rad <= math.pi / 2:
+            raise ValueError(
+                f"ToyAttitudeParams.jet_direction_max_rad must be in (0, pi/2],"
+                f" got {self.jet_direction_max_rad}"
+            )
+        if not 0 < self.stability_factor < 0.5:
+            raise ValueError(
+                f"ToyAttitudeParams.stability_factor must be in (0, 0.5) (explicit diffusion"
+                f" limit), got {self.stability_factor}"
+            )
+        if not 0 <= self.integral_gamma < 1:
+            raise ValueError(
+                f"ToyAttitudeParams.integral_gamma must be in [0, 1), got {self.integral_gamma}"
+            )
+        for name in (
+            "jet_torque_max_nm",
+            "w_attitude",
+            "w_integral",
+            "w_energy",
+            "w_smooth",
+            "w_stable",
+        ):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(
+                    f"ToyAttitudeParams.{name} must be finite and >= 0, got {getattr(self, name)}"
+                )
 
 
 class ToyAttitudeEnv(gym.Env):

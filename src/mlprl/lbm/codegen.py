@@ -64,8 +64,9 @@ def cell_source(name: str, model: str, force: bool) -> str:
     wcls = _weight_class(lat)
     fn = f"cell_{name.lower()}_{model}" + ("_f" if force else "")
     fs = [f"f{i}" for i in range(q)]
-    args = ", ".join(fs) + (", fx, fy, fz" if force else "") + ", k"
+    args = "fq" + (", fx, fy, fz" if force else "") + ", k"
     L = ["@njit(inline=\"always\", **_CELL_OPTS)", f"def {fn}({args}):"]
+    L.append("    " + ", ".join(fs) + " = fq")
     L.append("    " + ", ".join(CONSTS) + " = k")
     L.append("    zero = one - one")
     L.append("    rho = " + " + ".join(fs))
@@ -173,7 +174,7 @@ def _src_index(cval: int, here: str, minus: str, plus: str) -> str:
     return {0: here, 1: minus, -1: plus}[int(cval)]
 
 
-def kernel_source(name: str, model: str) -> str:
+def kernel_source(name: str, model: str, blocked: bool = True) -> str:
     """Source of the fused CPU row kernel of one lattice x collision pair."""
     lat = get_lattice(name)
     c = lat.c3
@@ -234,30 +235,44 @@ def kernel_source(name: str, model: str) -> str:
 
     store = "\n".join(f"                d{i}[z] = o[{i}]" for i in range(q))
     cell = f"cell_{tag}"
-    ib = lambda i, j="j": f"ib[{i * BLOCK} + {j}]" if i else f"ib[{j}]"  # noqa: E731
-    L += ["            for z0 in range(1, nz - 1, BLOCK):",
-          "                nblk = min(BLOCK, nz - 1 - z0)"]
-    for i in range(q):
-        zsrc = {0: "z0 + j", 1: "z0 + j - 1", -1: "z0 + j + 1"}[int(c[i, 2])]
-        L += ["                for j in range(nblk):",
-              f"                    {ib(i)} = s{i}[{zsrc}]"]
-    ins = ", ".join(ib(i) for i in range(q))
-    outs = "\n".join(f"                        ob[{i * BLOCK} + j] = o[{i}]" for i in range(q))
-    L += ["                if has_force:",
-          "                    for j in range(nblk):",
-          "                        gb[j] = g0[z0 + j]",
-          f"                        gb[{BLOCK} + j] = g1[z0 + j]",
-          f"                        gb[{2 * BLOCK} + j] = g2[z0 + j]",
-          "                    for j in range(nblk):",
-          f"                        o = {cell}_f({ins}, gb[j], gb[{BLOCK} + j], gb[{2 * BLOCK} + j], k)",
-          outs,
-          "                else:",
-          "                    for j in range(nblk):",
-          f"                        o = {cell}({ins}, k)",
-          outs]
-    for i in range(q):
-        L += ["                for j in range(nblk):",
-              f"                    d{i}[z0 + j] = ob[{i * BLOCK} + j]"]
+    def loads(zm: str, zp: str) -> str:
+        return ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', zm, zp)}]" for i in range(q))
+
+    store = "\n".join(f"                d{i}[z] = o[{i}]" for i in range(q))
+    if not blocked:
+        L += ["            if has_force:",
+              "                for z in range(1, nz - 1):",
+              f"                    o = {cell}_f(({loads('z - 1', 'z + 1')},), g0[z], g1[z], g2[z], k)",
+              store.replace("                d", "                    d"),
+              "            else:",
+              "                for z in range(1, nz - 1):",
+              f"                    o = {cell}(({loads('z - 1', 'z + 1')},), k)",
+              store.replace("                d", "                    d")]
+    else:
+        ib = lambda i, j="j": f"ib[{i * BLOCK} + {j}]" if i else f"ib[{j}]"  # noqa: E731
+        L += ["            for z0 in range(1, nz - 1, BLOCK):",
+              "                nblk = min(BLOCK, nz - 1 - z0)"]
+        for i in range(q):
+            zsrc = {0: "z0 + j", 1: "z0 + j - 1", -1: "z0 + j + 1"}[int(c[i, 2])]
+            L += ["                for j in range(nblk):",
+                  f"                    {ib(i)} = s{i}[{zsrc}]"]
+        ins = ", ".join(ib(i) for i in range(q))
+        outs = "\n".join(f"                        ob[{i * BLOCK} + j] = o[{i}]" for i in range(q))
+        L += ["                if has_force:",
+              "                    for j in range(nblk):",
+              "                        gb[j] = g0[z0 + j]",
+              f"                        gb[{BLOCK} + j] = g1[z0 + j]",
+              f"                        gb[{2 * BLOCK} + j] = g2[z0 + j]",
+              "                    for j in range(nblk):",
+              f"                        o = {cell}_f(({ins},), gb[j], gb[{BLOCK} + j], gb[{2 * BLOCK} + j], k)",
+              outs,
+              "                else:",
+              "                    for j in range(nblk):",
+              f"                        o = {cell}(({ins},), k)",
+              outs]
+        for i in range(q):
+            L += ["                for j in range(nblk):",
+                  f"                    d{i}[z0 + j] = ob[{i * BLOCK} + j]"]
     L += [
           "            special = rowflag[b, x, y] != 0",
           "            nscan = nz if special else (2 if nz > 1 else 1)",
@@ -282,7 +297,7 @@ def kernel_source(name: str, model: str) -> str:
           "                fxv = g0[z] if has_force else zero",
           "                fyv = g1[z] if has_force else zero",
           "                fzv = g2[z] if has_force else zero",
-          f"                o = {cell}_f({', '.join(f'tmp[{i}, 0]' for i in range(q))}, fxv, fyv, fzv, k)",
+          f"                o = {cell}_f(({', '.join(f'tmp[{i}, 0]' for i in range(q))},), fxv, fyv, fzv, k)",
           store]
     return "\n".join(L) + "\n"
 
@@ -329,13 +344,18 @@ _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
 '''
 
 
-def module_source() -> str:
+def _blocked(name: str) -> bool:
+    """Stage 3-D rows in stack buffers (measured 2x faster for D3Q19); D2Q9 vectorises directly."""
+    return get_lattice(name).d == 3
+
+
+def module_source(blocked=_blocked) -> str:
     parts = [HEADER.replace("{BLOCK}", str(BLOCK))]
     for name in LATTICE_NAMES:
         for model in MODELS:
             parts.append("\n\n" + cell_source(name, model, False))
             parts.append("\n\n" + cell_source(name, model, True))
-            parts.append("\n\n" + kernel_source(name, model))
+            parts.append("\n\n" + kernel_source(name, model, blocked(name)))
     table = ["\n\nSTEP_KERNELS = {"]
     for name in LATTICE_NAMES:
         for model in MODELS:

@@ -40,7 +40,8 @@ _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d2q9_bgk(f0, f1, f2, f3, f4, f5, f6, f7, f8, k):
+def cell_d2q9_bgk(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8
@@ -82,7 +83,8 @@ def cell_d2q9_bgk(f0, f1, f2, f3, f4, f5, f6, f7, f8, k):
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d2q9_bgk_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, fx, fy, fz, k):
+def cell_d2q9_bgk_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8
@@ -197,72 +199,30 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j - 1]
-                for j in range(nblk):
-                    ib[192 + j] = s3[z0 + j + 1]
-                for j in range(nblk):
-                    ib[256 + j] = s4[z0 + j]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j - 1]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j + 1]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j - 1]
-                for j in range(nblk):
-                    ib[512 + j] = s8[z0 + j + 1]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d2q9_bgk_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                else:
-                    for j in range(nblk):
-                        o = cell_d2q9_bgk(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
+            if has_force:
+                for z in range(1, nz - 1):
+                    o = cell_d2q9_bgk_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+            else:
+                for z in range(1, nz - 1):
+                    o = cell_d2q9_bgk((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -286,7 +246,7 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d2q9_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], fxv, fyv, fzv, k)
+                o = cell_d2q9_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -299,7 +259,8 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d2q9_trt(f0, f1, f2, f3, f4, f5, f6, f7, f8, k):
+def cell_d2q9_trt(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8
@@ -349,7 +310,8 @@ def cell_d2q9_trt(f0, f1, f2, f3, f4, f5, f6, f7, f8, k):
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d2q9_trt_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, fx, fy, fz, k):
+def cell_d2q9_trt_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8
@@ -481,72 +443,30 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j - 1]
-                for j in range(nblk):
-                    ib[192 + j] = s3[z0 + j + 1]
-                for j in range(nblk):
-                    ib[256 + j] = s4[z0 + j]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j - 1]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j + 1]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j - 1]
-                for j in range(nblk):
-                    ib[512 + j] = s8[z0 + j + 1]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d2q9_trt_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                else:
-                    for j in range(nblk):
-                        o = cell_d2q9_trt(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
+            if has_force:
+                for z in range(1, nz - 1):
+                    o = cell_d2q9_trt_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+            else:
+                for z in range(1, nz - 1):
+                    o = cell_d2q9_trt((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -570,7 +490,7 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d2q9_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], fxv, fyv, fzv, k)
+                o = cell_d2q9_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -583,7 +503,8 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d2q9_rbgk_smagorinsky(f0, f1, f2, f3, f4, f5, f6, f7, f8, k):
+def cell_d2q9_rbgk_smagorinsky(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8
@@ -632,7 +553,8 @@ def cell_d2q9_rbgk_smagorinsky(f0, f1, f2, f3, f4, f5, f6, f7, f8, k):
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d2q9_rbgk_smagorinsky_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, fx, fy, fz, k):
+def cell_d2q9_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8
@@ -754,72 +676,30 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j - 1]
-                for j in range(nblk):
-                    ib[192 + j] = s3[z0 + j + 1]
-                for j in range(nblk):
-                    ib[256 + j] = s4[z0 + j]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j - 1]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j + 1]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j - 1]
-                for j in range(nblk):
-                    ib[512 + j] = s8[z0 + j + 1]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d2q9_rbgk_smagorinsky_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                else:
-                    for j in range(nblk):
-                        o = cell_d2q9_rbgk_smagorinsky(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
+            if has_force:
+                for z in range(1, nz - 1):
+                    o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+            else:
+                for z in range(1, nz - 1):
+                    o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
             special = rowflag[b, x, y] != 0
             nscan = nz if special else (2 if nz > 1 else 1)
             for e in range(nscan):
@@ -843,7 +723,7 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d2q9_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], fxv, fyv, fzv, k)
+                o = cell_d2q9_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -856,7 +736,8 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q19_bgk(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, k):
+def cell_d3q19_bgk(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18
@@ -930,7 +811,8 @@ def cell_d3q19_bgk(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q19_bgk_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, fx, fy, fz, k):
+def cell_d3q19_bgk_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18
@@ -1153,7 +1035,7 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                         gb[64 + j] = g1[z0 + j]
                         gb[128 + j] = g2[z0 + j]
                     for j in range(nblk):
-                        o = cell_d3q19_bgk_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        o = cell_d3q19_bgk_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), gb[j], gb[64 + j], gb[128 + j], k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -1175,7 +1057,7 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                         ob[1152 + j] = o[18]
                 else:
                     for j in range(nblk):
-                        o = cell_d3q19_bgk(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], k)
+                        o = cell_d3q19_bgk((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -1256,7 +1138,7 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d3q19_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], fxv, fyv, fzv, k)
+                o = cell_d3q19_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -1279,7 +1161,8 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q19_trt(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, k):
+def cell_d3q19_trt(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18
@@ -1371,7 +1254,8 @@ def cell_d3q19_trt(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q19_trt_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, fx, fy, fz, k):
+def cell_d3q19_trt_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18
@@ -1631,7 +1515,7 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                         gb[64 + j] = g1[z0 + j]
                         gb[128 + j] = g2[z0 + j]
                     for j in range(nblk):
-                        o = cell_d3q19_trt_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        o = cell_d3q19_trt_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), gb[j], gb[64 + j], gb[128 + j], k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -1653,7 +1537,7 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                         ob[1152 + j] = o[18]
                 else:
                     for j in range(nblk):
-                        o = cell_d3q19_trt(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], k)
+                        o = cell_d3q19_trt((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -1734,7 +1618,7 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d3q19_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], fxv, fyv, fzv, k)
+                o = cell_d3q19_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -1757,7 +1641,8 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q19_rbgk_smagorinsky(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, k):
+def cell_d3q19_rbgk_smagorinsky(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18
@@ -1841,7 +1726,8 @@ def cell_d3q19_rbgk_smagorinsky(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q19_rbgk_smagorinsky_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, fx, fy, fz, k):
+def cell_d3q19_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18
@@ -2074,7 +1960,7 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                         gb[64 + j] = g1[z0 + j]
                         gb[128 + j] = g2[z0 + j]
                     for j in range(nblk):
-                        o = cell_d3q19_rbgk_smagorinsky_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        o = cell_d3q19_rbgk_smagorinsky_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), gb[j], gb[64 + j], gb[128 + j], k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -2096,7 +1982,7 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                         ob[1152 + j] = o[18]
                 else:
                     for j in range(nblk):
-                        o = cell_d3q19_rbgk_smagorinsky(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], k)
+                        o = cell_d3q19_rbgk_smagorinsky((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -2177,7 +2063,7 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d3q19_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], fxv, fyv, fzv, k)
+                o = cell_d3q19_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -2200,7 +2086,8 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q27_bgk(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26, k):
+def cell_d3q27_bgk(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18 + f19 + f20 + f21 + f22 + f23 + f24 + f25 + f26
@@ -2298,7 +2185,8 @@ def cell_d3q27_bgk(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q27_bgk_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26, fx, fy, fz, k):
+def cell_d3q27_bgk_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18 + f19 + f20 + f21 + f22 + f23 + f24 + f25 + f26
@@ -2585,7 +2473,7 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                         gb[64 + j] = g1[z0 + j]
                         gb[128 + j] = g2[z0 + j]
                     for j in range(nblk):
-                        o = cell_d3q27_bgk_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        o = cell_d3q27_bgk_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), gb[j], gb[64 + j], gb[128 + j], k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -2615,7 +2503,7 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                         ob[1664 + j] = o[26]
                 else:
                     for j in range(nblk):
-                        o = cell_d3q27_bgk(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], k)
+                        o = cell_d3q27_bgk((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -2720,7 +2608,7 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d3q27_bgk_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], fxv, fyv, fzv, k)
+                o = cell_d3q27_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -2751,7 +2639,8 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q27_trt(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26, k):
+def cell_d3q27_trt(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18 + f19 + f20 + f21 + f22 + f23 + f24 + f25 + f26
@@ -2875,7 +2764,8 @@ def cell_d3q27_trt(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q27_trt_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26, fx, fy, fz, k):
+def cell_d3q27_trt_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18 + f19 + f20 + f21 + f22 + f23 + f24 + f25 + f26
@@ -3215,7 +3105,7 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                         gb[64 + j] = g1[z0 + j]
                         gb[128 + j] = g2[z0 + j]
                     for j in range(nblk):
-                        o = cell_d3q27_trt_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        o = cell_d3q27_trt_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), gb[j], gb[64 + j], gb[128 + j], k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -3245,7 +3135,7 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                         ob[1664 + j] = o[26]
                 else:
                     for j in range(nblk):
-                        o = cell_d3q27_trt(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], k)
+                        o = cell_d3q27_trt((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -3350,7 +3240,7 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d3q27_trt_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], fxv, fyv, fzv, k)
+                o = cell_d3q27_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]
@@ -3381,7 +3271,8 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q27_rbgk_smagorinsky(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26, k):
+def cell_d3q27_rbgk_smagorinsky(fq, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18 + f19 + f20 + f21 + f22 + f23 + f24 + f25 + f26
@@ -3489,7 +3380,8 @@ def cell_d3q27_rbgk_smagorinsky(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11
 
 
 @njit(inline="always", **_CELL_OPTS)
-def cell_d3q27_rbgk_smagorinsky_f(f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26, fx, fy, fz, k):
+def cell_d3q27_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
+    f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
     zero = one - one
     rho = f0 + f1 + f2 + f3 + f4 + f5 + f6 + f7 + f8 + f9 + f10 + f11 + f12 + f13 + f14 + f15 + f16 + f17 + f18 + f19 + f20 + f21 + f22 + f23 + f24 + f25 + f26
@@ -3786,7 +3678,7 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                         gb[64 + j] = g1[z0 + j]
                         gb[128 + j] = g2[z0 + j]
                     for j in range(nblk):
-                        o = cell_d3q27_rbgk_smagorinsky_f(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], gb[j], gb[64 + j], gb[128 + j], k)
+                        o = cell_d3q27_rbgk_smagorinsky_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), gb[j], gb[64 + j], gb[128 + j], k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -3816,7 +3708,7 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                         ob[1664 + j] = o[26]
                 else:
                     for j in range(nblk):
-                        o = cell_d3q27_rbgk_smagorinsky(ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j], k)
+                        o = cell_d3q27_rbgk_smagorinsky((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), k)
                         ob[0 + j] = o[0]
                         ob[64 + j] = o[1]
                         ob[128 + j] = o[2]
@@ -3921,7 +3813,7 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                 fxv = g0[z] if has_force else zero
                 fyv = g1[z] if has_force else zero
                 fzv = g2[z] if has_force else zero
-                o = cell_d3q27_rbgk_smagorinsky_f(tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0], fxv, fyv, fzv, k)
+                o = cell_d3q27_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), fxv, fyv, fzv, k)
                 d0[z] = o[0]
                 d1[z] = o[1]
                 d2[z] = o[2]

@@ -81,7 +81,7 @@ class FishCruisingEnv(gym.Env):
       default the finest. ``level_config``: a :class:`FishLevel` instead of ladder/level.
     - ``target``: default target (x, y) in m; ``task_set``: name in
       :data:`mlprl.envs.fish.tasks.TASK_SETS` to draw targets from at each reset.
-    - ``device``: LBM device (``"cpu"``, ``"numpy"``, ``"cuda"``); ``render_mode``:
+    - ``sim_device``: LBM device (``"cpu"``, ``"numpy"``, ``"cuda"``); ``render_mode``:
       ``"rgb_array"`` or None.
 
     ``info``: ``lattice_updates``, ``reward_terms``, ``diverged``, ``distance_m``, ``success``,
@@ -106,7 +106,7 @@ class FishCruisingEnv(gym.Env):
         level_config: FishLevel | None = None,
         target: tuple[float, float] = (2.0, 0.0),
         task_set: str | None = None,
-        device: str = "cpu",
+        sim_device: str = "cpu",
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
@@ -130,7 +130,7 @@ class FishCruisingEnv(gym.Env):
         self.render_mode = render_mode
         self.default_target = self._check_target(target)
         self.task_targets = get_task_set(task_set) if task_set is not None else None
-        self.device = device
+        self.sim_device = sim_device
 
         import mujoco
 
@@ -157,7 +157,7 @@ class FishCruisingEnv(gym.Env):
             from mlprl.envs.fish.coupling import FishLBMCoupling
 
             self.coupling = FishLBMCoupling(
-                self.level_config, self.skeleton, self.model, self.data, self.body_ids, device
+                self.level_config, self.skeleton, self.model, self.data, self.body_ids, sim_device
             )
         n = self.control_dt_s / self.model.opt.timestep
         self._mujoco_steps = int(round(n))

@@ -1,11 +1,19 @@
 """Open-loop gaits for checks, benchmarks and demos of the fish environment.
 
-Travelling wave: joint ``j`` (0 = ``spine`` nearest the head, 3 = ``spine03``) gets the action
-``a_j(k) = amplitude * sin(2 pi f t_k - j * phase_lag)`` at control step ``k`` (``t_k = 0.2 k`` s),
-held for the step. Default: amplitude 1 (full 2 N·m effort), f = 1.25 Hz (four control steps per
-period, the finest wave the 0.2 s control step resolves without aliasing) and a phase lag of
-pi/4 per joint, so the bending wave runs from head to tail. ``mirror=True`` negates every action
-(the mirror image of the gait about the fish's vertical mid-plane).
+Actions are held for the 0.2 s control step, so a gait is a sequence of torque vectors, one per
+step, for the joints ``spine``, ``spine01``, ``spine02``, ``spine03`` (nose to tail).
+
+- :func:`tail_beat` (the reference gait of the checks): square-wave torques at 2.5 Hz, i.e. the
+  torque reverses at every control step (the highest frequency the control step can express), with
+  the amplitude profile :data:`TAIL_BEAT_PROFILE` (fractions of the 2 N·m effort). The front joint
+  bends against the others (an S-shaped body), which lowers the head's recoil. The joints respond
+  with increasing lag from head to tail, so the body's bending wave travels backwards (the
+  measured joint phases are in docs/fish.md).
+- :func:`travelling_wave`: sinusoidal torques ``a_j(k) = A sin(2 pi f t_k - j phi)``; with the
+  0.2 s hold, ``f`` up to 1.67 Hz (three steps per period) still resolves a travelling wave.
+
+``mirror=True`` negates every torque: the mirror image of the gait about the fish's vertical
+mid-plane.
 """
 
 from __future__ import annotations
@@ -14,14 +22,40 @@ import math
 
 import numpy as np
 
-__all__ = ["GAIT_AMPLITUDE", "GAIT_FREQUENCY_HZ", "GAIT_PHASE_LAG_RAD", "travelling_wave"]
+__all__ = [
+    "GAIT_AMPLITUDE",
+    "GAIT_FREQUENCY_HZ",
+    "GAIT_PHASE_LAG_RAD",
+    "TAIL_BEAT_FREQUENCY_HZ",
+    "TAIL_BEAT_PROFILE",
+    "tail_beat",
+    "travelling_wave",
+]
+
+TAIL_BEAT_PROFILE = (-0.5, 0.5, 1.0, 1.0)
+"""Torque amplitude of each actuated joint (nose to tail) as a fraction of the effort limit."""
+TAIL_BEAT_FREQUENCY_HZ = 2.5
+"""Tail-beat frequency: the torque reverses every 0.2 s control step."""
 
 GAIT_AMPLITUDE = 1.0
-"""Torque amplitude as a fraction of the effort limit."""
-GAIT_FREQUENCY_HZ = 1.25
-"""Wave frequency, Hz."""
+"""Torque amplitude of :func:`travelling_wave`, fraction of the effort limit."""
+GAIT_FREQUENCY_HZ = 1.6667
+"""Frequency of :func:`travelling_wave`, Hz (three control steps per period)."""
 GAIT_PHASE_LAG_RAD = math.pi / 4
-"""Phase lag between consecutive actuated joints, rad."""
+"""Phase lag between consecutive actuated joints of :func:`travelling_wave`, rad."""
+
+
+def tail_beat(
+    k: int,
+    profile: tuple[float, float, float, float] = TAIL_BEAT_PROFILE,
+    mirror: bool = False,
+) -> np.ndarray:
+    """Action (4,) float32 at control step ``k``: ``(-1)^k * profile`` (negated if ``mirror``)."""
+    p = np.asarray(profile, dtype=np.float64)
+    if p.shape != (4,) or np.any(np.abs(p) > 1.0):
+        raise ValueError(f"profile must be 4 values in [-1, 1], got {profile!r}")
+    a = p * (1.0 if k % 2 == 0 else -1.0)
+    return (-a if mirror else a).astype(np.float32)
 
 
 def travelling_wave(
@@ -32,7 +66,7 @@ def travelling_wave(
     control_dt_s: float = 0.2,
     mirror: bool = False,
 ) -> np.ndarray:
-    """Action (4,) float32 at control step ``k`` of the travelling-wave gait (module docstring)."""
+    """Action (4,) float32 at control step ``k`` of the sinusoidal travelling wave."""
     if not 0.0 <= amplitude <= 1.0:
         raise ValueError(f"amplitude must be in [0, 1], got {amplitude}")
     t = k * control_dt_s

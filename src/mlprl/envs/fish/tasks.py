@@ -33,17 +33,18 @@ def ring_targets(
 
 
 TASK_SETS: dict[str, tuple[tuple[float, float], ...]] = {
-    "cruise": ((2.0, 0.0),),
     "ring16": ring_targets((1.0, 2.0), 8),
+    "cruise": ((2.0, 0.0),),
     "front5": tuple(
         (round(2.0 * math.cos(a), 12), round(2.0 * math.sin(a), 12))
         for a in (-math.pi / 4, -math.pi / 8, 0.0, math.pi / 8, math.pi / 4)
     ),
 }
-"""Named target sets (world ``(x, y)`` in m, start at the origin heading +x):
+"""Named target sets (world ``(x, y)`` in m, start at the origin heading +x); the first is the
+default evaluation suite of the experiments:
 
-- ``cruise``: FishGym's single target 2 m ahead.
 - ``ring16``: 8 bearings (every 45 deg) at 1 m and 2 m (the evaluation set).
+- ``cruise``: FishGym's single target 2 m ahead.
 - ``front5``: 5 bearings within +-45 deg of ahead at 2 m (easier, for quick training checks).
 """
 

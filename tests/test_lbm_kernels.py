@@ -1,0 +1,171 @@
+"""Fused numba kernels against the plain NumPy oracle, and the CUDA kernels under CUDASIM.
+
+The oracle (:mod:`mlprl.lbm.reference`) streams with ``np.roll`` and applies the boundary rules on
+index arrays; the CPU kernels are generated, unrolled per lattice (:mod:`mlprl.lbm.codegen`). Both
+implement the same update, so after 15 steps in float64 they must agree to round-off: tolerance
+1e-12 absolute on populations of order 0.1 (a few hundred float64 operations per value, each
+~1e-16; any wrong link or coefficient gives differences of order 1e-4 or more). float32 runs agree
+to 1e-5 (float32 round-off ~6e-8 per operation, accumulated over the steps).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from mlprl.lbm import LBM
+from mlprl.lbm.codegen import GENERATED_PATH, module_source
+
+SHAPES = {"D2Q9": (12, 10), "D3Q19": (8, 7, 6), "D3Q27": (6, 5, 7)}
+COLLISIONS = ["bgk", "trt", "rbgk_smagorinsky"]
+
+
+def _faces(config: str, d: int) -> dict:
+    zero = (0.0,) * (d - 1)
+    if config == "channel":  # velocity inlet, outflow, moving and resting walls
+        faces = {
+            "x0": ("velocity", {"velocity": (0.03,) + zero}),
+            "x1": ("outflow", {}),
+            "y0": ("wall", {}),
+            "y1": ("wall", {"velocity": (0.02,) + zero}),
+        }
+        if d == 3:
+            faces.update({"z0": ("wall", {}), "z1": ("outflow", {})})
+        return faces
+    if config == "pressure":  # pressure faces, an outflow face, periodic z
+        return {
+            "x0": ("pressure", {"density": 1.01}),
+            "x1": ("pressure", {}),
+            "y0": ("wall", {}),
+            "y1": ("outflow", {}),
+        }
+    return {}
+
+
+def _build(device, lattice, collision, config, dtype=np.float64, batch=None, seed=0):
+    shape = SHAPES[lattice]
+    d = len(shape)
+    sim = LBM(lattice, shape, tau=0.56, collision=collision, device=device, dtype=dtype,
+              batch=batch)
+    rng = np.random.default_rng(seed)
+    lead = () if batch is None else (batch,)
+    sim.initialize(1 + 0.01 * rng.standard_normal(lead + shape),
+                   0.03 * rng.standard_normal(lead + (d,) + shape))
+    for face, (kind, kwargs) in _faces(config, d).items():
+        sim.set_face(face, kind, **kwargs)
+    grid = np.indices(shape)
+    center = np.array(shape) / 2
+    mask = sum((grid[a] - center[a]) ** 2 for a in range(d)) < (min(shape) / 5) ** 2
+    wall_u = np.zeros((d,) + shape)
+    wall_u[0], wall_u[1] = 0.02, -0.01
+    sim.set_solid(mask, wall_u)
+    if config != "periodic":
+        sim.force = 1e-4 * rng.standard_normal(lead + (d,) + shape)
+    return sim, mask, center
+
+
+@pytest.mark.parametrize("lattice", list(SHAPES))
+@pytest.mark.parametrize("collision", COLLISIONS)
+def test_cpu_kernel_matches_numpy_oracle(lattice, collision):
+    """Every lattice x collision, each boundary kind and moving solids, with and without force."""
+    for config in ("periodic", "channel", "pressure"):
+        ref, mask, center = _build("numpy", lattice, collision, config)
+        cpu, _, _ = _build("cpu", lattice, collision, config)
+        ref.step(15)
+        cpu.step(15)
+        np.testing.assert_allclose(cpu.f, ref.f, rtol=0, atol=1e-12, err_msg=config)
+        f_ref, t_ref = ref.momentum_exchange(mask, center)
+        f_cpu, t_cpu = cpu.momentum_exchange(mask, center)
+        np.testing.assert_allclose(f_cpu, f_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(t_cpu, t_ref, rtol=0, atol=1e-11)
+        rho_r, u_r = ref.macroscopic()
+        rho_c, u_c = cpu.macroscopic()
+        np.testing.assert_allclose(u_c, u_r, rtol=0, atol=1e-12)
+        assert np.abs(ref.f - _build("numpy", lattice, collision, config)[0].f).max() > 1e-4
+
+
+def test_float32_kernel_matches_oracle():
+    """float32 storage and arithmetic (the default) against the float32 oracle."""
+    ref, _, _ = _build("numpy", "D2Q9", "bgk", "channel", dtype=np.float32)
+    cpu, _, _ = _build("cpu", "D2Q9", "bgk", "channel", dtype=np.float32)
+    ref.step(15)
+    cpu.step(15)
+    assert cpu.f.dtype == np.float32
+    np.testing.assert_allclose(cpu.f, ref.f, rtol=0, atol=1e-5)
+
+
+def test_batch_members_evolve_independently():
+    """A batch of 2 equals two separate simulations started from the same members (exactly)."""
+    batched, _, _ = _build("cpu", "D2Q9", "trt", "channel", batch=2, seed=3)
+    batched.step(10)
+    f0 = batched.f[0].copy()
+    single = LBM("D2Q9", SHAPES["D2Q9"], tau=0.56, collision="trt", dtype=np.float64)
+    rng = np.random.default_rng(3)
+    rho = 1 + 0.01 * rng.standard_normal((2,) + SHAPES["D2Q9"])
+    u = 0.03 * rng.standard_normal((2, 2) + SHAPES["D2Q9"])
+    single.initialize(rho[0], u[0])
+    for face, (kind, kwargs) in _faces("channel", 2).items():
+        single.set_face(face, kind, **kwargs)
+    grid = np.indices(SHAPES["D2Q9"])
+    center = np.array(SHAPES["D2Q9"]) / 2
+    mask = sum((grid[a] - center[a]) ** 2 for a in range(2)) < (10 / 5) ** 2
+    wall_u = np.zeros((2,) + SHAPES["D2Q9"])
+    wall_u[0], wall_u[1] = 0.02, -0.01
+    single.set_solid(mask, wall_u)
+    single.force = 1e-4 * rng.standard_normal((2, 2) + SHAPES["D2Q9"])[0]
+    single.step(10)
+    assert batched.node_updates == 2 * 10 * 120
+    np.testing.assert_array_equal(single.f, f0)
+
+
+def test_generated_module_is_current():
+    """kernels_generated.py is exactly what codegen.py emits (regenerate after edits)."""
+    assert GENERATED_PATH.read_text() == module_source()
+
+
+_CUDA_SCRIPT = textwrap.dedent(
+    """
+    import json, os
+    os.environ["NUMBA_ENABLE_CUDASIM"] = "1"
+    import numpy as np
+    from mlprl.lbm import LBM
+    out = {}
+    for lattice, shape in (("D2Q9", (8, 6)), ("D3Q19", (4, 3, 5))):
+        d = len(shape)
+        res = []
+        for device in ("numpy", "cuda"):
+            sim = LBM(lattice, shape, tau=0.6, collision="trt", device=device, dtype=np.float64)
+            rng = np.random.default_rng(1)
+            sim.initialize(1 + 0.01 * rng.standard_normal(shape),
+                           0.02 * rng.standard_normal((d,) + shape))
+            sim.set_face("x0", "velocity", velocity=(0.02,) + (0.0,) * (d - 1))
+            sim.set_face("x1", "outflow")
+            sim.set_face("y0", "wall", velocity=(0.01,) + (0.0,) * (d - 1))
+            sim.set_face("y1", "wall")
+            mask = np.zeros(shape, bool)
+            mask[(3, 2) + (2,) * (d - 2)] = True
+            sim.set_solid(mask, np.full((d,) + shape, 0.01))
+            sim.force = np.full((d,) + shape, 1e-4)
+            sim.step(3)
+            res.append(sim.populations())
+        out[lattice] = float(np.abs(res[0] - res[1]).max())
+    print(json.dumps(out))
+    """
+)
+
+
+def test_cuda_kernels_match_oracle_under_cudasim():
+    """CUDA kernels (run by the CUDA simulator on the CPU, tiny grids) equal the oracle."""
+    env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
+    proc = subprocess.run([sys.executable, "-c", _CUDA_SCRIPT], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    errors = json.loads(proc.stdout.strip().splitlines()[-1])
+    for lattice, err in errors.items():
+        assert err < 1e-12, (lattice, err)
