@@ -138,7 +138,8 @@ def test_virtual_masses_enter_inertia(skeleton):
     com = (w[:, None] * pts).sum(0) / w.sum()
     r = pts - com
     inertia = np.diag([b * b + c * c, a * a + c * c, a * a + b * b]) * link.mass_kg / 5
-    inertia = inertia + sum(wi * (ri @ ri * np.eye(3) - np.outer(ri, ri)) for wi, ri in zip(w, r))
+    for wi, ri in zip(w, r, strict=True):
+        inertia = inertia + wi * (ri @ ri * np.eye(3) - np.outer(ri, ri))
     np.testing.assert_allclose(m1.body_ipos[k + 1], com, atol=1e-9)
     np.testing.assert_allclose(
         np.sort(m1.body_inertia[k + 1]), np.sort(np.linalg.eigvalsh(inertia)), rtol=1e-9

@@ -6,7 +6,16 @@ nodes around the fluid (half-way bounce-back, walls half a cell outside the oute
 the lid is the top solid row with wall velocity (U, 0) on its N nodes above the fluid.
 Lid corner treatment: the two top corner solid nodes belong to the fixed side walls (velocity 0),
 so the diagonal links from the two top corner fluid cells into the corners see a fixed wall and
-the lid's momentum enters only through links ending on the moving row.
+the lid's momentum enters only through links ending on the moving row. This is lbmpy's
+``create_lid_driven_cavity`` (no-slip set after the lid, so it wins at the corners). Giving the
+corners the lid velocity instead moves BGK at Re 1000 from (u, v) deviations 0.0095 / 0.0171 to
+0.0120 / 0.0095 (TRT: 0.0042 / 0.0113 to 0.0155 / 0.0112): the corner singularity alone is
+worth about 0.01 U, which is why the bars below compare like with like.
+
+Peer on exactly this set-up and post-processing (lbmpy 2.0 SRT, ``compressible=True``, i.e. the
+same equilibrium as ours; 100k steps; measured while writing these tests): Re 100 u 0.0054,
+v 0.0086; Re 1000 u 0.0095, v 0.0170 (with lbmpy's default incompressible equilibrium:
+Re 1000 u 0.0086, v 0.0165). Ours, BGK: identical to the printed digits.
 """
 
 from __future__ import annotations
@@ -67,25 +76,32 @@ def _run_cavity(reynolds: float, collision: str) -> tuple[float, float, int]:
     return dev_u, dev_v, sim.time_step
 
 
+LBMPY_SRT = {100: (0.0054, 0.0086), 1000: (0.0095, 0.0170)}
+"""lbmpy 2.0 SRT (compressible equilibrium) on this set-up: largest (u, v) deviations."""
+
+
 @pytest.mark.parametrize("reynolds", [100, 1000])
 def test_cavity_matches_ghia_bgk(reynolds):
     """BGK cavity against Ghia, Ghia & Shin, J. Comput. Phys. 48 (1982) 387, Tables I and II.
 
     Largest deviation of u/U on the vertical and v/U on the horizontal centre line (cubic spline
-    of the LBM profile evaluated at Ghia's points) must stay below 0.02: Ghia's own 129^2
-    multigrid solution is accurate to about 1 % of U, and lbmpy's SRT on this set-up measured
-    0.012 (u) and 0.016 (v). Steady state: centre lines change by < 1e-5 U over 5000 steps.
+    of the LBM profile evaluated at Ghia's points) must stay below 0.02 U (issue 2's bar; Ghia's
+    129^2 multigrid solution is itself accurate to about 1 % of U), and no worse than lbmpy's
+    SRT on the same set-up (module docstring) plus 5e-4, the spread from stopping at a slightly
+    different point of the slow final approach to steady state. Steady state: centre lines
+    change by < 1e-5 U over 5000 steps (about 35k steps at Re 100, 130k at Re 1000).
     """
     dev_u, dev_v, _ = _run_cavity(reynolds, "bgk")
-    assert dev_u < 0.02, f"u deviation {dev_u:.4f}"
-    assert dev_v < 0.02, f"v deviation {dev_v:.4f}"
+    peer_u, peer_v = LBMPY_SRT[reynolds]
+    assert dev_u < min(0.02, peer_u + 5e-4), f"u deviation {dev_u:.4f}"
+    assert dev_v < min(0.02, peer_v + 5e-4), f"v deviation {dev_v:.4f}"
 
 
 def test_cavity_re1000_trt_matches_ghia_and_lbmpy():
     """TRT (magic parameter of the core) at Re 1000, same set-up and reference as above.
 
-    Bar: no worse than lbmpy 2.0's TRT on this set-up (issue 2: 0.008 in u, 0.012 in v). TRT
-    removes BGK's viscosity-dependent wall slip, so it must also beat the 0.02 bar.
+    Bar: no worse than lbmpy 2.0's TRT as measured in issue 2 (0.008 in u, 0.012 in v), and so
+    below the 0.02 bar (measured here: 0.0042 / 0.0113).
     """
     dev_u, dev_v, _ = _run_cavity(1000, "trt")
     assert dev_u < 0.008, f"u deviation {dev_u:.4f}"

@@ -28,17 +28,19 @@ def example():
 
 
 def test_cylinder_re20_drag_on_coarse_grid(example):
-    """2D-1 (Re 20) on a coarse grid, 10 cells per diameter (220 x 41 cells), 4 s simulated.
+    """2D-1 (Re 20) on a coarse grid: 10 cells per diameter (220 x 41 cells), TRT, 16 s
+    simulated (inflow ramped over the first 6.4 s; cd, cl averaged over the last 4 s, longer
+    than the 3.8 s period of the channel's slowest, weakly damped acoustic mode).
 
-    Asserts cd within 5 % of the benchmark's 5.58 and 0 < cl < 0.05, and no Strouhal number
-    (steady flow). The 5 % band covers the staircase cylinder at 10 cells per diameter (its
-    effective diameter is uncertain by about half a cell, and cd scales roughly with it) and
-    the compressibility error at lattice Mach 0.13; at 20 cells per diameter the example gets
-    closer (see docs/validation.md).
+    Asserts cd within 5 % of the benchmark's 5.58, cl within [0, 0.03] (benchmark 0.0107; the
+    lift is a small difference of large pressures, so only its sign and size are checked on
+    this grid) and no Strouhal number (steady flow). The 5 % band covers the staircase
+    bounce-back cylinder, whose effective diameter is uncertain by a fraction of a cell
+    (measured: cd +3.9 % at 10 cells per diameter, +3.3 % at 20).
     """
-    result = example.run(re=20.0, cells_per_diameter=10, time_pu=4.0, device="cpu")
+    result = example.run(re=20.0, cells_per_diameter=10, time_pu=16.0, device="cpu")
     assert result["cd"] == pytest.approx(5.58, rel=0.05)
-    assert 0.0 < result["cl"] < 0.05
+    assert 0.0 < result["cl"] < 0.03
     assert result["strouhal"] is None
 
 

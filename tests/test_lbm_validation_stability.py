@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from validation_utils import double_shear_layer
 
 from mlprl.lbm import LBM, SimulationDiverged
+from validation_utils import double_shear_layer
 
 N = 256
 U0_LU = 0.05

@@ -206,15 +206,18 @@ def demo(
     ),
     overrides: list[str] = typer.Option([], "--set", help="Override a field of the base config."),  # noqa: B008
     quiet: bool = typer.Option(False, "--quiet", help="Plain log lines instead of progress bars."),
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="Measure the costs and write the plan only (no training)."
+    ),
 ) -> None:
     """The main job: progressive SAC vs plain SAC (equal wall time) vs PID, evaluated and reported."""
     from mlprl.experiments.demo import run_demo
 
     try:
-        path = run_demo(out, runs, minutes, config, overrides, quiet)
+        path = run_demo(out, runs, minutes, config, overrides, quiet, dry_run)
     except _user_errors() as exc:
         fail(str(exc))
-    typer.echo(f"demo report: {path}")
+    typer.echo(f"written: {path}")
 
 
 @bench_app.command("lbm")

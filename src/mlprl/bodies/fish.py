@@ -177,6 +177,12 @@ class FishModelConfig:
     fluid_viscosity_m2_s: float = 1e-4
     """Kinematic viscosity for the ellipsoid model, m²/s (FishGym's value, Re ≈ 5000 at 0.5 m/s
     over 1 m); MuJoCo's ``viscosity`` option is dynamic, so it receives density × this."""
+    fluid_coefficients: tuple[float, float, float, float, float] = (2.0, 0.25, 1.5, 3.0, 1.0)
+    """MuJoCo ``fluidcoef`` of every geom for the ellipsoid model: blunt drag, slender drag,
+    angular drag, Kutta lift, Magnus lift (MuJoCo's defaults are 0.5, 0.25, 1.5, 1.0, 1.0). Blunt
+    drag 2.0 and Kutta lift 3.0 were chosen on a coarse grid (blunt 0.5/2, slender 0.25/1, Kutta
+    0/1/3, Magnus 0/1) so that the tail-beat gait swims forward at a speed near the 50 cells/m
+    LBM level's; with the defaults the model swims backwards (docs/fish.md)."""
     start_xy_m: tuple[float, float] = (0.0, 0.0)
     """World position of the head frame (the nose) at ``qpos = 0``, m."""
 
@@ -196,6 +202,10 @@ class FishModelConfig:
             )
         if self.joint_armature_kgm2 < 0:
             raise ValueError(f"joint_armature_kgm2 must be >= 0, got {self.joint_armature_kgm2}")
+        if len(self.fluid_coefficients) != 5 or min(self.fluid_coefficients) < 0:
+            raise ValueError(
+                f"fluid_coefficients must be 5 values >= 0, got {self.fluid_coefficients!r}"
+            )
         if self.fluid_density_kg_m3 <= 0 or self.fluid_viscosity_m2_s <= 0:
             raise ValueError("fluid_density_kg_m3 and fluid_viscosity_m2_s must be > 0")
 
@@ -267,7 +277,8 @@ def build_mjcf(
     if config.fluid_model == "ellipsoid":
         mu = config.fluid_density_kg_m3 * config.fluid_viscosity_m2_s
         fluid_opts = f' density="{config.fluid_density_kg_m3:.9g}" viscosity="{mu:.9g}"'
-        geom_fluid = ' fluidshape="ellipsoid"'
+        coef = " ".join(f"{v:.9g}" for v in config.fluid_coefficients)
+        geom_fluid = f' fluidshape="ellipsoid" fluidcoef="{coef}"'
     lines = [
         '<mujoco model="koi_no_fin">',
         '  <compiler angle="radian"/>',

@@ -244,6 +244,8 @@ class TrainSettings(_Section):
     """How many periodic checkpoints to keep (stage-boundary checkpoints are always kept)."""
     eval_every_steps: int = Field(1000, ge=0, le=100_000_000)
     """Evaluate the deterministic policy every this many control steps (0 = only at stage ends); feeds the Fig. 4 curves."""
+    eval_every_seconds: float | None = Field(None, gt=0.0, le=1e8)
+    """Also evaluate each time this many more seconds of training wall time have passed (``null`` = steps only); robust spacing of the Fig. 4 points when the step rate is not known in advance."""
     eval_tasks: list[int] = Field(default_factory=lambda: [2, 6, 10, 14, 18])
     """Indices into the ``eval.suite`` tasks of the periodic evaluation (jfc21 default: -40, -20, 0, +20, +40 degrees): a cheap subset of the suite."""
     eval_level: Literal["finest", "current"] = "finest"

@@ -255,7 +255,9 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
             sch["level_steps"] = [big] * n_levels
             sch["level_seconds"] = [round(train_s / n_levels, 1)] * n_levels
         if m != "pid":
-            data["train"]["eval_every_steps"] = eval_every[m]
+            # evaluation points evenly in training time (the step rate under load is uncertain)
+            data["train"]["eval_every_steps"] = 0
+            data["train"]["eval_every_seconds"] = round(train_s / (demo.periodic_evals + 1), 1)
             data["train"]["checkpoint_every_steps"] = eval_every[m]
         data["devices"]["sim_threads"] = 1
         data["devices"]["learner_threads"] = 1
@@ -395,8 +397,10 @@ def run_demo(
     config: str | Path | None = None,
     overrides: list[str] | None = None,
     quiet: bool = False,
+    dry_run: bool = False,
 ) -> Path:
-    """Measure, plan, train (concurrently), evaluate and report; returns ``report.md``."""
+    """Measure, plan, train (concurrently), evaluate and report; returns ``report.md``
+    (with ``dry_run``: measure and plan only, returns ``plan.json``)."""
     from mlprl.experiments.machine import machine_info, machine_label
     from mlprl.experiments.report import write_report
 
@@ -414,10 +418,13 @@ def run_demo(
         cfg_files[m] = root / f"{m}.yaml"
         atomic_write_text(cfg_files[m], dump_config(c))
     atomic_write_json(root / "plan.json", {k: v for k, v in plan.items() if k != "configs"})
+    if dry_run:
+        print(f"dry run: plan and configs in {root}", flush=True)
+        return root / "plan.json"
     print(
         f"{time.strftime('%H:%M:%S')} plan: {plan['train_s_per_method']:.0f} s of training per "
         f"learning method, lanes {plan['lanes']}, periodic evaluation every "
-        f"{plan['eval_every_steps']} steps",
+        f"{plan['train_s_per_method'] / (demo.periodic_evals + 1):.0f} s of training",
         flush=True,
     )
     run_dirs = run_jobs(plan["lanes"], cfg_files, root, quiet)

@@ -5,7 +5,7 @@ success of :mod:`mlprl.experiments.metrics`, with the attitude read from ``info[
 each action. Target tasks (fish): average reward per step, pre-exit (terminated without reaching
 the target, e.g. a diverged solver), success (``info["success"]`` or, if the env has no such key,
 termination without divergence, i.e. the target was reached), and the final distance if the env
-reports ``info["distance"]``.
+reports ``info["distance_m"]``.
 
 Every episode starts from ``env.reset(seed=seed + task_index, options=task.options)`` so that
 evaluations are repeatable; the policy is called as ``policy(obs) -> action`` (the deterministic
@@ -93,6 +93,13 @@ def run_episode(
     return trace
 
 
+def _distance(info: dict[str, Any]) -> float | None:
+    for key in ("distance_m", "distance"):
+        if key in info:
+            return float(info[key])
+    return None
+
+
 def task_metrics(task: Task, trace: EpisodeTrace, settings: EvalSettings, kind: str) -> dict[str, Any]:
     """Per-task metrics as a JSON-ready dict (attitude: see :class:`metrics.TaskResult`)."""
     if kind == "attitude":
@@ -122,7 +129,7 @@ def task_metrics(task: Task, trace: EpisodeTrace, settings: EvalSettings, kind: 
             "pre_exit": bool(trace.terminated and not reached),
             "diverged": bool(trace.diverged),
             "success": reached,
-            "final_distance_m": float(info["distance"]) if "distance" in info else None,
+            "final_distance_m": _distance(info),
             "lattice_updates": int(trace.lattice_updates),
             "wall_s": float(trace.wall_s),
         }

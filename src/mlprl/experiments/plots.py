@@ -107,7 +107,7 @@ def training_curves(
                                 xytext=(2, 6), fontsize=7, color=color)
     axes[0].set_xlabel("training wall time (s)")
     axes[1].set_xlabel("lattice-node updates")
-    axes[1].set_xscale("symlog", linthresh=1.0)
+    axes[1].ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
     axes[0].set_ylabel("eval. avg. reward per step")
     for ax in axes:
         ax.grid(alpha=0.3)

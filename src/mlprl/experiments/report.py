@@ -183,7 +183,7 @@ def table_iii(groups: dict[str, list[RunRecord]]) -> tuple[list[str], list[dict[
 def cost_table(groups: dict[str, list[RunRecord]]) -> tuple[list[str], list[dict[str, Any]]]:
     """Per group and level: control steps, simulation s, the rest (updates, acting) s, lattice updates."""
     lines = [
-        "| Method | Level | Control steps | Simulation (s) | Updates + acting (s) | Simulation share | Sim. ms per step | Lattice updates |",
+        "| Method | Level | Control steps | Simulation (s) | Updates + acting (s) | Simulation share | Sim. ms per control step (resets incl.) | Lattice updates |",
         "|---|---|---|---|---|---|---|---|",
     ]
     rows = []

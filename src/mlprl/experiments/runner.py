@@ -13,10 +13,11 @@ are the method's ``lattice_updates_total`` (training environments only; evaluati
 not counted). The per-level split of simulation time and lattice updates is kept by a
 :class:`~mlprl.experiments.costs.CostMeter` around the training envs.
 
-Periodic evaluation (Fig. 4 curves): every ``train.eval_every_steps`` control steps and at every
-stage end, the deterministic policy runs the ``train.eval_tasks`` subset of the suite at the finest
-level (or the level being trained, ``train.eval_level: current``); each result is one row group
-``eval/*`` in ``metrics.csv`` at the current step, training wall time and lattice updates.
+Periodic evaluation (Fig. 4 curves): every ``train.eval_every_steps`` control steps, every
+``train.eval_every_seconds`` of training wall time (if set) and at every stage end, the
+deterministic policy runs the ``train.eval_tasks`` subset of the suite at the finest level (or
+the level being trained, ``train.eval_level: current``); each result is one row group ``eval/*``
+in ``metrics.csv`` at the current step, training wall time and lattice updates.
 
 A killed run (even SIGKILL) loses at most the steps since its last checkpoint: on resume the
 metrics after the checkpoint's step are dropped from ``metrics.csv`` and TensorBoard (purge_step)
@@ -136,6 +137,7 @@ class TrainingRun:
         self._steps_at_seg = 0
         self._wall_at_seg = 0.0
         self._last_eval_step = -1
+        self._last_eval_wall = 0.0
         self._total, self._by_time = 1.0, False
 
     # ------------------------------------------------------------------ construction
@@ -319,6 +321,8 @@ class TrainingRun:
         due = reason == "stage_end" or (
             periodic_ok and tr.eval_every_steps and step % tr.eval_every_steps == 0
         )
+        if periodic_ok and tr.eval_every_seconds is not None:
+            due = due or self.train_wall_s() >= self._last_eval_wall + tr.eval_every_seconds
         if due and step != self._last_eval_step:  # the policy has not changed since that one
             self.periodic_eval()
         if reason == "stage_end" or step % tr.checkpoint_every_steps == 0:
@@ -348,6 +352,7 @@ class TrainingRun:
         self._scalars(scalars)
         self.n_evals += 1
         self._last_eval_step = int(self.method.global_step)
+        self._last_eval_wall = self.train_wall_s()
         self._say(
             f"eval at step {self.method.global_step}: reward/step {summary['avg_reward_per_step']:.3f},"
             f" success {summary['success_ratio']:.2f} ({len(tr.eval_tasks)} tasks, L{level})"
@@ -420,7 +425,12 @@ class TrainingRun:
                 f"{self.train_wall_s():.1f} s trained)"
             )
         tr = self.config.train
-        every = math.gcd(tr.checkpoint_every_steps, tr.eval_every_steps) if tr.eval_every_steps else tr.checkpoint_every_steps
+        every = tr.checkpoint_every_steps
+        if tr.eval_every_steps:
+            every = math.gcd(every, tr.eval_every_steps)
+        if tr.eval_every_seconds is not None:
+            every = math.gcd(every, 10)  # look at the training clock every 10 steps
+        self._last_eval_wall = self.train_wall_s()
         self.method.set_checkpoint_hook(every, self._hook)
         self._write_run_json("running")
         old_handlers = _install_stop_handlers(self)

@@ -283,22 +283,41 @@ def kernel_source(name: str, model: str, blocked: bool = True) -> str:
           "                else:",
           "                    z = 0 if e == 0 else nz - 1",
           "                    t = FLUID",
-          "                if t == SOLID:",
-          f"                    for i in range({q}):",
-          "                        fn[b, i, x, y, z] = fo[b, i, x, y, z]",
-          "                    continue",
           "                if t == FLUID and 0 < z < nz - 1:",
           "                    continue",
-          "                if t == NEAR:",
-          "                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,",
-          "                             fu_z, face_rho, ci, cf, w, opp, prm)",
-          "                else:",
-          "                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)",
-          "                fxv = g0[z] if has_force else zero",
-          "                fyv = g1[z] if has_force else zero",
-          "                fzv = g2[z] if has_force else zero",
-          f"                o = {cell}_f(({', '.join(f'tmp[{i}, 0]' for i in range(q))},), fxv, fyv, fzv, k)",
-          store]
+          f"                node_{tag}(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,",
+          "                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)"]
+    return "\n".join(L) + "\n"
+
+
+def node_source(name: str, model: str) -> str:
+    """Source of the full update of one node (gather + boundary rules + collision + store).
+
+    Used by the CPU kernels' scalar path and, one thread per node, by the CUDA kernels.
+    """
+    lat = get_lattice(name)
+    q = lat.q
+    tag = f"{name.lower()}_{model}"
+    pops = ", ".join(f"tmp[{i}, 0]" for i in range(q))
+    L = ["@njit(inline=\"always\", **_CELL_OPTS)",
+         f"def node_{tag}(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,",
+         "        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):",
+         "    t = ntype[b, x, y, z]",
+         "    if t == SOLID:",
+         f"        for i in range({q}):",
+         "            fn[b, i, x, y, z] = fo[b, i, x, y, z]",
+         "        return",
+         "    if t == NEAR:",
+         "        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,",
+         "                 face_rho, ci, cf, w, opp, prm)",
+         "    else:",
+         "        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)",
+         "    if has_force:",
+         f"        o = cell_{tag}_f(({pops},), force[b, 0, x, y, z], force[b, 1, x, y, z],",
+         "                         force[b, 2, x, y, z], k)",
+         "    else:",
+         f"        o = cell_{tag}(({pops},), k)"]
+    L += [f"    fn[b, {i}, x, y, z] = o[{i}]" for i in range(q)]
     return "\n".join(L) + "\n"
 
 
@@ -355,6 +374,7 @@ def module_source(blocked=_blocked) -> str:
         for model in MODELS:
             parts.append("\n\n" + cell_source(name, model, False))
             parts.append("\n\n" + cell_source(name, model, True))
+            parts.append("\n\n" + node_source(name, model))
             parts.append("\n\n" + kernel_source(name, model, blocked(name)))
     table = ["\n\nSTEP_KERNELS = {"]
     for name in LATTICE_NAMES:
@@ -365,7 +385,7 @@ def module_source(blocked=_blocked) -> str:
     for name in LATTICE_NAMES:
         for model in MODELS:
             t = f"{name.lower()}_{model}"
-            cells.append(f'    ("{name}", "{model}"): (cell_{t}, cell_{t}_f),')
+            cells.append(f'    ("{name}", "{model}"): (cell_{t}, cell_{t}_f, node_{t}),')
     cells.append("}\n")
     return "".join(parts) + "\n".join(table) + "\n".join(cells)
 

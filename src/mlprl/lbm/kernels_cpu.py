@@ -92,48 +92,62 @@ def fix_node(fo, tmp, zcol, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu
         sz = z - ci[i, 2]
         best = 99
         bface = -1
+        fa = -1
+        fb = -1
+        fc = -1
         if sx < 0:
             if px:
                 sx += nx
-            elif face_kind[0] < best:
-                best = face_kind[0]
-                bface = 0
+            else:
+                fa = 0
         elif sx >= nx:
             if px:
                 sx -= nx
-            elif face_kind[1] < best:
-                best = face_kind[1]
-                bface = 1
+            else:
+                fa = 1
         if sy < 0:
             if py:
                 sy += ny
-            elif face_kind[2] < best:
-                best = face_kind[2]
-                bface = 2
+            else:
+                fb = 2
         elif sy >= ny:
             if py:
                 sy -= ny
-            elif face_kind[3] < best:
-                best = face_kind[3]
-                bface = 3
+            else:
+                fb = 3
         if sz < 0:
             if pz:
                 sz += nz
-            elif face_kind[4] < best:
-                best = face_kind[4]
-                bface = 4
+            else:
+                fc = 4
         elif sz >= nz:
             if pz:
                 sz -= nz
-            elif face_kind[5] < best:
-                best = face_kind[5]
-                bface = 5
+            else:
+                fc = 5
+        if fa >= 0 and face_kind[fa] < best:
+            best = face_kind[fa]
+            bface = fa
+        if fb >= 0 and face_kind[fb] < best:
+            best = face_kind[fb]
+            bface = fb
+        if fc >= 0 and face_kind[fc] < best:
+            best = face_kind[fc]
+            bface = fc
         cx = cf[i, 0]
         cy = cf[i, 1]
         cz = cf[i, 2]
         if bface >= 0:
             if best == WALL or best == VELOCITY:
-                cuw = _wall_velocity_dot(bface, fu_x, fu_y, fu_z, x, y, z, cx, cy, cz)
+                # a corner link uses the sum of the velocities of the wall/velocity faces it
+                # crosses, so that a moving lid keeps mass exactly at the corner nodes
+                cuw = rho * 0
+                if fa >= 0 and (face_kind[fa] == WALL or face_kind[fa] == VELOCITY):
+                    cuw += _wall_velocity_dot(fa, fu_x, fu_y, fu_z, x, y, z, cx, cy, cz)
+                if fb >= 0 and (face_kind[fb] == WALL or face_kind[fb] == VELOCITY):
+                    cuw += _wall_velocity_dot(fb, fu_x, fu_y, fu_z, x, y, z, cx, cy, cz)
+                if fc >= 0 and (face_kind[fc] == WALL or face_kind[fc] == VELOCITY):
+                    cuw += _wall_velocity_dot(fc, fu_x, fu_y, fu_z, x, y, z, cx, cy, cz)
                 tmp[i, zcol] = moving_bounce_back(fo[b, opp[i], x, y, z], w[i], rho, cuw, k6)
                 continue
             if best == PRESSURE:
@@ -178,9 +192,12 @@ def gather_node(fo, tmp, b, x, y, z, ci, px, py, pz):
         tmp[i, 0] = fo[b, i, sx, sy, sz]
 
 
-@njit(parallel=True, **_OPTS)
+@njit(parallel=True, cache=True, nogil=True)
 def density_guard(f, ntype):
-    """Return (smallest fluid density, number of non-finite fluid densities)."""
+    """Return (smallest fluid density, number of non-finite fluid densities).
+
+    Compiled without fastmath: fastmath lets LLVM assume that no NaN exists and drop the test.
+    """
     nb, q, nx, ny, nz = f.shape
     nrows = nb * nx
     mins = np.empty(nrows, dtype=np.float64)
@@ -264,7 +281,7 @@ def set_equilibrium(f, rho, u, cf, w, prm):
                                                       k45, k15)
 
 
-@njit(**_OPTS)
+@njit(cache=True, nogil=True, error_model="numpy")  # no fastmath: it would drop the NaN test
 def impose_equilibrium(f, nodes, u, rho_fixed, cf, w, prm):
     """Set listed nodes to ``feq(rho, u)``; ``rho_fixed`` NaN means the node's own density.
 

@@ -136,6 +136,35 @@ def cell_d2q9_bgk_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
+@njit(inline="always", **_CELL_OPTS)
+def node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(9):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d2q9_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d2q9_bgk((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -232,30 +261,10 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(9):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d2q9_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
+                node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -380,6 +389,35 @@ def cell_d2q9_trt_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
+@njit(inline="always", **_CELL_OPTS)
+def node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(9):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d2q9_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d2q9_trt((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -476,30 +514,10 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(9):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d2q9_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
+                node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -613,6 +631,35 @@ def cell_d2q9_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
+@njit(inline="always", **_CELL_OPTS)
+def node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(9):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d2q9_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d2q9_rbgk_smagorinsky((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -709,30 +756,10 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(9):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d2q9_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
+                node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -904,6 +931,45 @@ def cell_d3q19_bgk_f(fq, fx, fy, fz, k):
     e18 = wc2 * rho * (base + k3 * cu18 + k45 * cu18 * cu18)
     o18 = f18 + omega * (e18 - f18) + pref * wc2 * (k3 * (cf18 - uf) + k9 * cu18 * cf18)
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
+
+
+@njit(inline="always", **_CELL_OPTS)
+def node_d3q19_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(19):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d3q19_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d3q19_bgk((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+    fn[b, 9, x, y, z] = o[9]
+    fn[b, 10, x, y, z] = o[10]
+    fn[b, 11, x, y, z] = o[11]
+    fn[b, 12, x, y, z] = o[12]
+    fn[b, 13, x, y, z] = o[13]
+    fn[b, 14, x, y, z] = o[14]
+    fn[b, 15, x, y, z] = o[15]
+    fn[b, 16, x, y, z] = o[16]
+    fn[b, 17, x, y, z] = o[17]
+    fn[b, 18, x, y, z] = o[18]
 
 
 @njit(parallel=True, **_OPTS)
@@ -1124,40 +1190,10 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(19):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d3q19_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
+                node_d3q19_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -1386,6 +1422,45 @@ def cell_d3q19_trt_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
 
 
+@njit(inline="always", **_CELL_OPTS)
+def node_d3q19_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(19):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d3q19_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d3q19_trt((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+    fn[b, 9, x, y, z] = o[9]
+    fn[b, 10, x, y, z] = o[10]
+    fn[b, 11, x, y, z] = o[11]
+    fn[b, 12, x, y, z] = o[12]
+    fn[b, 13, x, y, z] = o[13]
+    fn[b, 14, x, y, z] = o[14]
+    fn[b, 15, x, y, z] = o[15]
+    fn[b, 16, x, y, z] = o[16]
+    fn[b, 17, x, y, z] = o[17]
+    fn[b, 18, x, y, z] = o[18]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -1604,40 +1679,10 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(19):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d3q19_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
+                node_d3q19_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -1829,6 +1874,45 @@ def cell_d3q19_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     e18 = wc2 * rho * (base + k3 * cu18 + k45 * cu18 * cu18)
     o18 = e18 + keep * wc2 * k45 * (pxx + two * pxy + pyy - cs2 * ptr) + wc2 * (ps * (k9 * cu18 * cf18 - k3 * uf) + half * k3 * cf18)
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
+
+
+@njit(inline="always", **_CELL_OPTS)
+def node_d3q19_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(19):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d3q19_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d3q19_rbgk_smagorinsky((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+    fn[b, 9, x, y, z] = o[9]
+    fn[b, 10, x, y, z] = o[10]
+    fn[b, 11, x, y, z] = o[11]
+    fn[b, 12, x, y, z] = o[12]
+    fn[b, 13, x, y, z] = o[13]
+    fn[b, 14, x, y, z] = o[14]
+    fn[b, 15, x, y, z] = o[15]
+    fn[b, 16, x, y, z] = o[16]
+    fn[b, 17, x, y, z] = o[17]
+    fn[b, 18, x, y, z] = o[18]
 
 
 @njit(parallel=True, **_OPTS)
@@ -2049,40 +2133,10 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(19):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d3q19_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
+                node_d3q19_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -2310,6 +2364,53 @@ def cell_d3q27_bgk_f(fq, fx, fy, fz, k):
     e26 = wc3 * rho * (base + k3 * cu26 + k45 * cu26 * cu26)
     o26 = f26 + omega * (e26 - f26) + pref * wc3 * (k3 * (cf26 - uf) + k9 * cu26 * cf26)
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
+
+
+@njit(inline="always", **_CELL_OPTS)
+def node_d3q27_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(27):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d3q27_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d3q27_bgk((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+    fn[b, 9, x, y, z] = o[9]
+    fn[b, 10, x, y, z] = o[10]
+    fn[b, 11, x, y, z] = o[11]
+    fn[b, 12, x, y, z] = o[12]
+    fn[b, 13, x, y, z] = o[13]
+    fn[b, 14, x, y, z] = o[14]
+    fn[b, 15, x, y, z] = o[15]
+    fn[b, 16, x, y, z] = o[16]
+    fn[b, 17, x, y, z] = o[17]
+    fn[b, 18, x, y, z] = o[18]
+    fn[b, 19, x, y, z] = o[19]
+    fn[b, 20, x, y, z] = o[20]
+    fn[b, 21, x, y, z] = o[21]
+    fn[b, 22, x, y, z] = o[22]
+    fn[b, 23, x, y, z] = o[23]
+    fn[b, 24, x, y, z] = o[24]
+    fn[b, 25, x, y, z] = o[25]
+    fn[b, 26, x, y, z] = o[26]
 
 
 @njit(parallel=True, **_OPTS)
@@ -2594,48 +2695,10 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(27):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d3q27_bgk_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
-                d19[z] = o[19]
-                d20[z] = o[20]
-                d21[z] = o[21]
-                d22[z] = o[22]
-                d23[z] = o[23]
-                d24[z] = o[24]
-                d25[z] = o[25]
-                d26[z] = o[26]
+                node_d3q27_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -2944,6 +3007,53 @@ def cell_d3q27_trt_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
 
 
+@njit(inline="always", **_CELL_OPTS)
+def node_d3q27_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(27):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d3q27_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d3q27_trt((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+    fn[b, 9, x, y, z] = o[9]
+    fn[b, 10, x, y, z] = o[10]
+    fn[b, 11, x, y, z] = o[11]
+    fn[b, 12, x, y, z] = o[12]
+    fn[b, 13, x, y, z] = o[13]
+    fn[b, 14, x, y, z] = o[14]
+    fn[b, 15, x, y, z] = o[15]
+    fn[b, 16, x, y, z] = o[16]
+    fn[b, 17, x, y, z] = o[17]
+    fn[b, 18, x, y, z] = o[18]
+    fn[b, 19, x, y, z] = o[19]
+    fn[b, 20, x, y, z] = o[20]
+    fn[b, 21, x, y, z] = o[21]
+    fn[b, 22, x, y, z] = o[22]
+    fn[b, 23, x, y, z] = o[23]
+    fn[b, 24, x, y, z] = o[24]
+    fn[b, 25, x, y, z] = o[25]
+    fn[b, 26, x, y, z] = o[26]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -3226,48 +3336,10 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(27):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d3q27_trt_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
-                d19[z] = o[19]
-                d20[z] = o[20]
-                d21[z] = o[21]
-                d22[z] = o[22]
-                d23[z] = o[23]
-                d24[z] = o[24]
-                d25[z] = o[25]
-                d26[z] = o[26]
+                node_d3q27_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 @njit(inline="always", **_CELL_OPTS)
@@ -3515,6 +3587,53 @@ def cell_d3q27_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     e26 = wc3 * rho * (base + k3 * cu26 + k45 * cu26 * cu26)
     o26 = e26 + keep * wc3 * k45 * (pxx + two * pxy + two * pxz + pyy + two * pyz + pzz - cs2 * ptr) + wc3 * (ps * (k9 * cu26 * cf26 - k3 * uf) + half * k3 * cf26)
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
+
+
+@njit(inline="always", **_CELL_OPTS)
+def node_d3q27_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
+    t = ntype[b, x, y, z]
+    if t == SOLID:
+        for i in range(27):
+            fn[b, i, x, y, z] = fo[b, i, x, y, z]
+        return
+    if t == NEAR:
+        fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                 face_rho, ci, cf, w, opp, prm)
+    else:
+        gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
+    if has_force:
+        o = cell_d3q27_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), force[b, 0, x, y, z], force[b, 1, x, y, z],
+                         force[b, 2, x, y, z], k)
+    else:
+        o = cell_d3q27_rbgk_smagorinsky((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), k)
+    fn[b, 0, x, y, z] = o[0]
+    fn[b, 1, x, y, z] = o[1]
+    fn[b, 2, x, y, z] = o[2]
+    fn[b, 3, x, y, z] = o[3]
+    fn[b, 4, x, y, z] = o[4]
+    fn[b, 5, x, y, z] = o[5]
+    fn[b, 6, x, y, z] = o[6]
+    fn[b, 7, x, y, z] = o[7]
+    fn[b, 8, x, y, z] = o[8]
+    fn[b, 9, x, y, z] = o[9]
+    fn[b, 10, x, y, z] = o[10]
+    fn[b, 11, x, y, z] = o[11]
+    fn[b, 12, x, y, z] = o[12]
+    fn[b, 13, x, y, z] = o[13]
+    fn[b, 14, x, y, z] = o[14]
+    fn[b, 15, x, y, z] = o[15]
+    fn[b, 16, x, y, z] = o[16]
+    fn[b, 17, x, y, z] = o[17]
+    fn[b, 18, x, y, z] = o[18]
+    fn[b, 19, x, y, z] = o[19]
+    fn[b, 20, x, y, z] = o[20]
+    fn[b, 21, x, y, z] = o[21]
+    fn[b, 22, x, y, z] = o[22]
+    fn[b, 23, x, y, z] = o[23]
+    fn[b, 24, x, y, z] = o[24]
+    fn[b, 25, x, y, z] = o[25]
+    fn[b, 26, x, y, z] = o[26]
 
 
 @njit(parallel=True, **_OPTS)
@@ -3799,48 +3918,10 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                 else:
                     z = 0 if e == 0 else nz - 1
                     t = FLUID
-                if t == SOLID:
-                    for i in range(27):
-                        fn[b, i, x, y, z] = fo[b, i, x, y, z]
-                    continue
                 if t == FLUID and 0 < z < nz - 1:
                     continue
-                if t == NEAR:
-                    fix_node(fo, tmp, 0, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
-                             fu_z, face_rho, ci, cf, w, opp, prm)
-                else:
-                    gather_node(fo, tmp, b, x, y, z, ci, px, py, pz)
-                fxv = g0[z] if has_force else zero
-                fyv = g1[z] if has_force else zero
-                fzv = g2[z] if has_force else zero
-                o = cell_d3q27_rbgk_smagorinsky_f((tmp[0, 0], tmp[1, 0], tmp[2, 0], tmp[3, 0], tmp[4, 0], tmp[5, 0], tmp[6, 0], tmp[7, 0], tmp[8, 0], tmp[9, 0], tmp[10, 0], tmp[11, 0], tmp[12, 0], tmp[13, 0], tmp[14, 0], tmp[15, 0], tmp[16, 0], tmp[17, 0], tmp[18, 0], tmp[19, 0], tmp[20, 0], tmp[21, 0], tmp[22, 0], tmp[23, 0], tmp[24, 0], tmp[25, 0], tmp[26, 0],), fxv, fyv, fzv, k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
-                d19[z] = o[19]
-                d20[z] = o[20]
-                d21[z] = o[21]
-                d22[z] = o[22]
-                d23[z] = o[23]
-                d24[z] = o[24]
-                d25[z] = o[25]
-                d26[z] = o[26]
+                node_d3q27_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
+                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
 STEP_KERNELS = {
@@ -3856,13 +3937,13 @@ STEP_KERNELS = {
 }
 
 CELL_FUNCTIONS = {
-    ("D2Q9", "bgk"): (cell_d2q9_bgk, cell_d2q9_bgk_f),
-    ("D2Q9", "trt"): (cell_d2q9_trt, cell_d2q9_trt_f),
-    ("D2Q9", "rbgk_smagorinsky"): (cell_d2q9_rbgk_smagorinsky, cell_d2q9_rbgk_smagorinsky_f),
-    ("D3Q19", "bgk"): (cell_d3q19_bgk, cell_d3q19_bgk_f),
-    ("D3Q19", "trt"): (cell_d3q19_trt, cell_d3q19_trt_f),
-    ("D3Q19", "rbgk_smagorinsky"): (cell_d3q19_rbgk_smagorinsky, cell_d3q19_rbgk_smagorinsky_f),
-    ("D3Q27", "bgk"): (cell_d3q27_bgk, cell_d3q27_bgk_f),
-    ("D3Q27", "trt"): (cell_d3q27_trt, cell_d3q27_trt_f),
-    ("D3Q27", "rbgk_smagorinsky"): (cell_d3q27_rbgk_smagorinsky, cell_d3q27_rbgk_smagorinsky_f),
+    ("D2Q9", "bgk"): (cell_d2q9_bgk, cell_d2q9_bgk_f, node_d2q9_bgk),
+    ("D2Q9", "trt"): (cell_d2q9_trt, cell_d2q9_trt_f, node_d2q9_trt),
+    ("D2Q9", "rbgk_smagorinsky"): (cell_d2q9_rbgk_smagorinsky, cell_d2q9_rbgk_smagorinsky_f, node_d2q9_rbgk_smagorinsky),
+    ("D3Q19", "bgk"): (cell_d3q19_bgk, cell_d3q19_bgk_f, node_d3q19_bgk),
+    ("D3Q19", "trt"): (cell_d3q19_trt, cell_d3q19_trt_f, node_d3q19_trt),
+    ("D3Q19", "rbgk_smagorinsky"): (cell_d3q19_rbgk_smagorinsky, cell_d3q19_rbgk_smagorinsky_f, node_d3q19_rbgk_smagorinsky),
+    ("D3Q27", "bgk"): (cell_d3q27_bgk, cell_d3q27_bgk_f, node_d3q27_bgk),
+    ("D3Q27", "trt"): (cell_d3q27_trt, cell_d3q27_trt_f, node_d3q27_trt),
+    ("D3Q27", "rbgk_smagorinsky"): (cell_d3q27_rbgk_smagorinsky, cell_d3q27_rbgk_smagorinsky_f, node_d3q27_rbgk_smagorinsky),
 }

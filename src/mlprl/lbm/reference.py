@@ -61,15 +61,22 @@ def _fix_links(fo, streamed, ntype, usolid, face_kind, face_u, face_rho, c, w, o
         value = streamed[b, i, x, y, z].copy()
         f_opp = fo[b, opp[i], x, y, z]
         out_any = bface >= 0
-        # walls and velocity faces: moving bounce-back with the face velocity at the node
-        for face in range(6):
-            sel = out_any & (bface == face) & ((best == WALL) | (best == VELOCITY))
-            if not sel.any():
-                continue
-            axis = face // 2
-            others = [node[k][sel] for k in range(3) if k != axis]
-            uw = face_u[face][:, others[0], others[1]]  # (3, M)
-            cuw = (c[i][:, None].astype(dtype) * uw).sum(axis=0)
+        # walls and velocity faces: moving bounce-back with the velocity of the faces crossed
+        # (a corner link sums the velocities of its wall/velocity faces)
+        sel = out_any & ((best == WALL) | (best == VELOCITY))
+        if sel.any():
+            cuw = np.zeros(int(sel.sum()), dtype=dtype)
+            for face in range(6):
+                axis, side = face // 2, face % 2
+                if face_kind[face] not in (WALL, VELOCITY) or face_kind[2 * axis] == PERIODIC:
+                    continue
+                crossed = (node[axis][sel] - c[i, axis] < 0) if side == 0 else (
+                    node[axis][sel] - c[i, axis] >= sizes[axis])
+                if not crossed.any():
+                    continue
+                others = [node[k][sel][crossed] for k in range(3) if k != axis]
+                uw = face_u[face][:, others[0], others[1]]
+                cuw[crossed] += (c[i][:, None].astype(dtype) * uw).sum(axis=0)
             value[sel] = f_opp[sel] + dtype.type(6.0) * dtype.type(w[i]) * rho[sel] * cuw
         for face in range(6):
             sel_p = out_any & (bface == face) & (best == PRESSURE)

@@ -99,7 +99,11 @@ class LBM:
             raise ValueError(
                 f"shape must be {lat.d} positive integers for {lat.name}, got {shape!r}"
             )
-        if not (isinstance(tau, (int, float)) and math.isfinite(tau) and tau > 0.5):
+        try:
+            tau_ok = math.isfinite(float(tau)) and float(tau) > 0.5
+        except (TypeError, ValueError):
+            tau_ok = False
+        if not tau_ok:
             raise ValueError(f"tau must be a finite number > 0.5, got {tau!r}")
         if collision not in COLLISIONS:
             raise ValueError(f"collision must be one of {list(COLLISIONS)}, got {collision!r}")

@@ -149,6 +149,11 @@ class FishLBMCoupling:
     ) -> None:
         from mlprl.lbm import LBM, get_lattice
 
+        if device not in ("cpu", "numpy"):
+            raise ValueError(
+                f"device must be 'cpu' or 'numpy' for the fish's moving fluid window (it shifts "
+                f"host populations), got {device!r}"
+            )
         self.level = level
         self.units = fish_units(level)
         self.dx_m = self.units.dx_pu
@@ -221,8 +226,6 @@ class FishLBMCoupling:
         if not shift.any():
             return 0
         f = self.sim.f
-        if self.device == "cuda":
-            raise ValueError("the moving window needs host populations (device 'cpu'/'numpy')")
         rest = self._rest.reshape((-1, 1, 1, 1))
         for world_axis, s in enumerate(shift):
             if s == 0:

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mlprl.bodies.fish import FishModelConfig, build_mjcf, link_body_ids, load_koi_no_fin
-from mlprl.envs.fish.ladders import LADDERS, FishLevel, get_ladder
+from mlprl.envs.fish.ladders import FishLevel, get_ladder
 from mlprl.envs.fish.tasks import get_task_set
 
 __all__ = ["FishCruisingEnv", "PROPRIO_DIM", "TASK_DIM"]
@@ -294,7 +294,3 @@ class FishCruisingEnv(gym.Env):
 
         return render_top_view(self)
 
-
-def available_ladders() -> dict[str, tuple[FishLevel, ...]]:
-    """The fish ladders (a copy of :data:`mlprl.envs.fish.ladders.LADDERS`)."""
-    return dict(LADDERS)

@@ -6,9 +6,9 @@ step, for the joints ``spine``, ``spine01``, ``spine02``, ``spine03`` (nose to t
 - :func:`tail_beat` (the reference gait of the checks): square-wave torques at 2.5 Hz, i.e. the
   torque reverses at every control step (the highest frequency the control step can express), with
   the amplitude profile :data:`TAIL_BEAT_PROFILE` (fractions of the 2 N·m effort). The front joint
-  bends against the others (an S-shaped body), which lowers the head's recoil. The joints respond
-  with increasing lag from head to tail, so the body's bending wave travels backwards (the
-  measured joint phases are in docs/fish.md).
+  bends against the others (an S-shaped body). The actuation is a standing wave; the joints reach
+  their limits within each half period and their responses are phase-shifted by the dynamics
+  (measured amplitudes and phases in docs/fish.md), not a clean travelling wave.
 - :func:`travelling_wave`: sinusoidal torques ``a_j(k) = A sin(2 pi f t_k - j phi)``; with the
   0.2 s hold, ``f`` up to 1.67 Hz (three steps per period) still resolves a travelling wave.
 
