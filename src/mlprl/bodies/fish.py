@@ -8,7 +8,8 @@ repository fish-gym/gym-fish at commit 2240bf7, files ``assets/agents/koi_no_fin
 
 Frames. FishGym's body axes are x forward, y up, z right. Ours (and MuJoCo's, gravity-free) are
 x forward, y left, z up, so a FishGym size ``(length, height, width)`` becomes our
-``(length, width, height)``; the spine joints turn about +z (yaw), positive = tail to the left.
+``(length, width, height)``; the spine joints turn about +z (yaw); a positive angle swings the
+parts behind the joint to the right (-y), since they lie along -x of the joint frame.
 
 Model. Six links in a chain from nose to tail (head, four spine links, tail fin), each a solid
 ellipsoid of the link's bounding-box semi-axes carrying the link's FishGym mass (8.43 kg in all,

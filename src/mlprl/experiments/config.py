@@ -52,13 +52,30 @@ def _check_increasing_levels(levels: list[int] | None) -> list[int] | None:
     return levels
 
 
+class TaskSpec(_Section):
+    """One evaluation task of a generic environment (``env.tasks``)."""
+
+    options: dict[str, Any] = Field(default_factory=dict)
+    """Keyword options of ``env.reset(options=...)`` that select the task; a numeric ``goal`` (radians) makes it an attitude task."""
+    label: str | None = None
+    """Short label in reports; ``null`` = derived from the options."""
+
+
+GENERIC_LADDER = "custom"
+"""Ladder name of a generic environment whose config names none (``env.level_kwargs`` route)."""
+
+
 class EnvSettings(_Section):
     """Which environment ladder to train on."""
 
     id: str = "mlprl/JetFlowControl-v0"
-    """Gymnasium id of the environment: ``mlprl/JetFlowControl-v0``, ``mlprl/ToyAttitude-v0`` or ``mlprl/FishCruising-v0``."""
+    """Gymnasium id of the environment: ``mlprl/JetFlowControl-v0``, ``mlprl/ToyAttitude-v0``, ``mlprl/FishCruising-v0``, or (with ``level_kwargs``) any registered Gymnasium id or a ``module:Class`` entry point (docs/custom-env.md)."""
     ladder: str = "tiny"
-    """Named resolution ladder of that environment, coarse to fine (jet: ``tiny``, ``cpu``, ``paper``; toy: ``default``; fish: ``cpu``, ``paper``)."""
+    """Named resolution ladder of that environment, coarse to fine (jet: ``tiny``, ``cpu``, ``paper``; toy: ``default``; fish: ``cpu``, ``paper``; generic: a free name for labels, default ``custom``)."""
+    level_kwargs: list[dict[str, Any]] | None = None
+    """Generic environments only: one ``gymnasium.make`` keyword dict per resolution level, coarse to fine (e.g. ``[{dt: 0.05}, {dt: 0.01}]``); ``null`` for the built-in families, whose levels come from ``ladder``."""
+    tasks: list[TaskSpec] | None = None
+    """Generic environments only: the evaluation tasks (suite ``tasks``); ``null`` = one task with the env's default reset."""
     levels: list[int] | None = None
     """Indices of the ladder levels to use, coarse to fine (e.g. ``[0, 2]``); ``null`` uses every level of the ladder."""
     history_length: int = Field(8, ge=1, le=64)
@@ -69,6 +86,56 @@ class EnvSettings(_Section):
     """Extra keyword arguments passed to ``gymnasium.make`` for every level."""
 
     _check_levels = field_validator("levels")(_check_increasing_levels)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _generic_ladder_name(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("level_kwargs") is not None and "ladder" not in data:
+            data = {**data, "ladder": GENERIC_LADDER}
+        return data
+
+    @field_validator("level_kwargs")
+    @classmethod
+    def _check_level_kwargs(cls, level_kwargs: list[dict[str, Any]] | None) -> Any:
+        if level_kwargs is not None:
+            if not level_kwargs:
+                raise ValueError("must list at least one level (coarse to fine) or be null")
+            for kw in level_kwargs:
+                if any(not isinstance(k, str) or not k.isidentifier() for k in kw):
+                    raise ValueError(f"keys must be keyword-argument names, got {sorted(kw)}")
+        return level_kwargs
+
+    @model_validator(mode="after")
+    def _check_generic(self) -> EnvSettings:
+        if self.level_kwargs is None:
+            if self.tasks is not None:
+                raise ValueError(
+                    "env.tasks is only for generic environments (give env.level_kwargs too)"
+                )
+            return self
+        if not self.ladder:
+            raise ValueError("env.ladder must be a non-empty name")
+        if self.levels is not None and max(self.levels) >= len(self.level_kwargs):
+            raise ValueError(
+                f"env.levels must index env.level_kwargs (0..{len(self.level_kwargs) - 1}), "
+                f"got {self.levels}"
+            )
+        if self.tasks is not None and not self.tasks:
+            raise ValueError("env.tasks must list at least one task or be null")
+        return self
+
+    @property
+    def is_generic(self) -> bool:
+        """True for the bring-your-own-environment route (``level_kwargs`` given)."""
+        return self.level_kwargs is not None
+
+    def n_tasks(self) -> int:
+        """Number of evaluation tasks of a generic environment (1 when ``tasks`` is null)."""
+        return 1 if self.tasks is None else len(self.tasks)
+
+
+GENERIC_SUITE = "tasks"
+"""Suite name of a generic environment's ``env.tasks``."""
 
 
 class SACSettings(_Section):
@@ -314,6 +381,35 @@ class ExperimentConfig(_Section):
     """Task-suite evaluation."""
     devices: DeviceSettings = Field(default_factory=DeviceSettings)
     """Devices and threads."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _generic_defaults(cls, data: Any) -> Any:
+        """Generic envs: ``eval.suite`` defaults to ``tasks`` and ``train.eval_tasks`` to all tasks."""
+        if not isinstance(data, dict) or not isinstance(data.get("env"), dict):
+            return data
+        env = data["env"]
+        if env.get("level_kwargs") is None:
+            return data
+        tasks = env.get("tasks")
+        n = len(tasks) if isinstance(tasks, list) and tasks else 1
+        data = dict(data)
+        for section, key, value in (("eval", "suite", GENERIC_SUITE), ("train", "eval_tasks", list(range(n)))):
+            sec = data.get(section)
+            if sec is None:
+                data[section] = {key: value}
+            elif isinstance(sec, dict) and key not in sec:
+                data[section] = {**sec, key: value}
+        return data
+
+    @model_validator(mode="after")
+    def _check_generic_suite(self) -> ExperimentConfig:
+        if self.env.is_generic and self.eval.suite != GENERIC_SUITE:
+            raise ValueError(
+                f"eval.suite must be {GENERIC_SUITE!r} for a generic environment "
+                f"(its tasks are env.tasks), got {self.eval.suite!r}"
+            )
+        return self
 
 # ----------------------------------------------------------------------------------------------
 # loading

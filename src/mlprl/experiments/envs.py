@@ -12,6 +12,16 @@ family     id                            ladders                      suites
 ``fish``   ``mlprl/FishCruising-v0``     ``cpu``, ``paper``, ...      ``mlprl.envs.fish.tasks``
 =========  ============================  ===========================  ==========================
 
+Generic family (bring your own environment, docs/custom-env.md): an ``env.id`` that is not one
+of the above but a registered Gymnasium id or a ``module:Class`` entry point, with
+``env.level_kwargs`` (one ``gymnasium.make`` keyword dict per level, coarse to fine) and optional
+``env.tasks`` (reset options per evaluation task, suite ``tasks``). The observation convention
+(``Dict(proprio=1-D Box, task=1-D Box)``, a 1-D ``[-1, 1]`` Box action space, equal spaces at
+every level) is checked when the ladder is planned, so a bad env fails before a run folder
+exists. ``info["lattice_updates"]`` is optional (counted as 0). Evaluation uses the generic
+metrics (return, length, reward per step); the Table II attitude metrics apply when every task
+gives a numeric ``goal`` option and the env reports ``info["angle"]``.
+
 Attitude families (toy, jfc) have tasks ``reset(options={"goal": radians})``; the fish family
 has ``reset(options={"target": (x, y)})``. Where an environment's module is not installed yet,
 :class:`EnvUnavailable` (a ``ValueError``) says so in one line instead of an ImportError.
@@ -19,15 +29,21 @@ has ``reset(options={"target": (x, y)})``. Where an environment's module is not 
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
+import os
+import re
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
 
-from mlprl.experiments.config import ConfigError, EnvSettings, ExperimentConfig
+from mlprl.experiments.config import GENERIC_SUITE, ConfigError, EnvSettings, ExperimentConfig
 
 EnvFactory = Callable[[], gym.Env]
 
@@ -57,7 +73,8 @@ class Family:
     env_id: str
     """Gymnasium id."""
     kind: str
-    """``attitude`` (goal angle, Table II metrics) or ``target`` (swim to a point)."""
+    """``attitude`` (goal angle, Table II metrics), ``target`` (swim to a point) or ``generic``
+    (return, length, reward per step)."""
     ladders_module: str
     """Module holding the named ladders."""
     tasks_module: str
@@ -68,6 +85,8 @@ class Family:
     """The env supports ``render_mode="rgb_array"``."""
     aliases: tuple[str, ...] = field(default_factory=tuple)
     """Other accepted ``env.id`` spellings."""
+    generic: bool = False
+    """A user environment driven by ``env.level_kwargs`` (no ladder or task modules)."""
 
 
 FAMILIES: dict[str, Family] = {
@@ -92,13 +111,157 @@ _KNOWN_LADDER_LEVELS: dict[str, dict[str, int]] = {
 }
 
 
-def family_of(env_id: str) -> Family:
-    """The family of a config's ``env.id``; unknown ids raise :class:`ConfigError`."""
+def _builtin_family(env_id: str) -> Family | None:
     for fam in FAMILIES.values():
         if env_id == fam.env_id or env_id in fam.aliases:
             return fam
+    return None
+
+
+def family_of(env_id: str) -> Family:
+    """The family of a config's ``env.id``; unknown ids raise :class:`ConfigError`.
+
+    An id that is no built-in family but a registered Gymnasium id or a ``module:Class`` entry
+    point is a generic family (its kind is refined by :func:`plan_ladder`).
+    """
+    fam = _builtin_family(env_id)
+    if fam is not None:
+        return fam
+    _resolve_generic(env_id)  # raises ConfigError for an unknown id
+    return Family(_slug(env_id), env_id, "generic", "", "", renders=False, generic=True)
+
+
+def _slug(env_id: str) -> str:
+    """Run-folder name of a generic env: the id's last component, filesystem-safe."""
+    last = re.split(r"[/:]", env_id)[-1] or "custom"
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", last)[:40]
+
+
+@contextlib.contextmanager
+def _cwd_on_path():
+    """Let ``module:Class`` name a module relative to the current directory (like uvicorn)."""
+    cwd = os.getcwd()
+    added = cwd not in sys.path and "" not in sys.path
+    if added:
+        sys.path.insert(0, cwd)
+    try:
+        yield
+    finally:
+        if added:
+            with contextlib.suppress(ValueError):
+                sys.path.remove(cwd)
+
+
+def _resolve_generic(env_id: str) -> Any:
+    """What ``gymnasium.make`` gets for a generic id: the id itself or an :class:`EnvSpec`."""
+    import mlprl.envs  # noqa: F401  (registers the mlprl ids)
+
+    if ":" in env_id:
+        module_name, _, attr = env_id.partition(":")
+        if not module_name or not attr:
+            raise ConfigError(
+                f"config field 'env.id': {env_id!r} is not a module:Class entry point"
+            )
+        try:
+            with _cwd_on_path():
+                module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise ConfigError(
+                f"config field 'env.id': cannot import module {module_name!r} of {env_id!r} ({exc})"
+            ) from None
+        target = getattr(module, attr, None)
+        if callable(target):
+            return gym.envs.registration.EnvSpec(
+                id=env_id, entry_point=target, disable_env_checker=True
+            )
+        if attr in gym.registry:  # gymnasium's own "module:EnvId" form
+            return attr
+        raise ConfigError(
+            f"config field 'env.id': module {module_name!r} has no class or registered id {attr!r}"
+        )
+    if env_id in gym.registry:
+        return env_id
     known = ", ".join(f.env_id for f in FAMILIES.values())
-    raise ConfigError(f"config field 'env.id': unknown environment {env_id!r} (allowed: {known})")
+    raise ConfigError(
+        f"config field 'env.id': unknown environment {env_id!r} (built-in: {known}; or any "
+        f"registered Gymnasium id or module:Class with env.level_kwargs, see docs/custom-env.md)"
+    )
+
+
+def _short(obj: Any, limit: int = 160) -> str:
+    text = " ".join(repr(obj).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _space_layout(space: Any, where: str) -> tuple[int, int]:
+    """(proprio dim, task dim) of a conventional observation space, else :class:`ConfigError`."""
+    conv = "Dict(proprio=1-D Box, task=1-D Box) (docs/custom-env.md)"
+    if not isinstance(space, spaces.Dict) or set(space.spaces) != {"proprio", "task"}:
+        raise ConfigError(f"{where}: observation_space must be {conv}, got {_short(space)}")
+    for key in ("proprio", "task"):
+        sub = space[key]
+        if not isinstance(sub, spaces.Box) or len(sub.shape) != 1:
+            raise ConfigError(
+                f"{where}: observation_space[{key!r}] must be a 1-D Box, got {_short(sub)}"
+            )
+    return int(space["proprio"].shape[0]), int(space["task"].shape[0])
+
+
+def _action_dim(space: Any, where: str) -> int:
+    ok = (
+        isinstance(space, spaces.Box)
+        and len(space.shape) == 1
+        and np.allclose(space.low, -1.0)
+        and np.allclose(space.high, 1.0)
+    )
+    if not ok:
+        raise ConfigError(f"{where}: action_space must be a 1-D Box in [-1, 1], got {_short(space)}")
+    return int(space.shape[0])
+
+
+def _make_generic(env_id: str, kwargs: dict[str, Any], make_args: dict[str, Any], where: str):
+    target = _resolve_generic(env_id)
+    try:
+        return gym.make(target, **make_args, **kwargs)
+    except (gym.error.Error, TypeError, ValueError) as exc:
+        msg = " ".join(str(exc).split())
+        raise ConfigError(f"{where}: gymnasium.make({env_id!r}, **{kwargs}) failed: {msg}") from None
+
+
+def _check_generic(env: EnvSettings, make_kwargs: Sequence[dict[str, Any]]) -> bool:
+    """Make every level once (no reset) and check the conventions; True when Table II applies.
+
+    Attitude metrics apply when every task gives a numeric ``goal`` and the coarsest level
+    reports ``info["angle"]`` after one step with the zero action.
+    """
+    layout = None
+    attitude = env.tasks is not None and all(_goal_of(t.options) is not None for t in env.tasks)
+    for i, kw in enumerate(make_kwargs):
+        where = f"config field 'env.level_kwargs' (level {i}: {env.id})"
+        made = _make_generic(env.id, kw, {"disable_env_checker": True}, where)
+        try:
+            here = (_space_layout(made.observation_space, where), _action_dim(made.action_space, where))
+            if layout is not None and here != layout:
+                raise ConfigError(
+                    f"{where}: (proprio, task) dims and action dim {here} differ from level 0's "
+                    f"{layout}; every level must share the spaces"
+                )
+            layout = here
+            if i == 0 and attitude:
+                assert env.tasks is not None
+                made.reset(seed=0, options=env.tasks[0].options)
+                info = made.step(np.zeros(made.action_space.shape, dtype=np.float32))[4]
+                attitude = "angle" in info
+        finally:
+            made.close()
+    return attitude
+
+
+def _goal_of(options: dict[str, Any]) -> float | None:
+    goal = options.get("goal")
+    if isinstance(goal, int | float) and not isinstance(goal, bool) and math.isfinite(goal):
+        return float(goal)
+    return None
 
 
 def _import(module: str, fam: Family) -> Any:
@@ -151,9 +314,41 @@ class LadderPlan:
     """``gymnasium.make`` keyword arguments per level used."""
 
 
+def _plan_generic(env: EnvSettings, sim_device: str) -> LadderPlan:
+    if sim_device != "cpu":
+        raise ConfigError(
+            f"config field 'devices.sim_device': a generic environment gets no device keyword; "
+            f"put it in env.level_kwargs and keep sim_device cpu, got {sim_device!r}"
+        )
+    assert env.level_kwargs is not None
+    levels = tuple(range(len(env.level_kwargs))) if env.levels is None else tuple(env.levels)
+    kwargs = tuple({**env.level_kwargs[lvl], **env.kwargs} for lvl in levels)
+    base = family_of(env.id)
+    kind = "attitude" if _check_generic(env, kwargs) else "generic"
+    fam = Family(base.name, env.id, kind, "", "", renders=False, generic=True)
+    return LadderPlan(fam, env.ladder, levels, kwargs)
+
+
 def plan_ladder(env: EnvSettings, sim_device: str = "cpu") -> LadderPlan:
-    """Resolve ``env.ladder``/``env.levels`` into per-level ``gymnasium.make`` arguments."""
-    fam = family_of(env.id)
+    """Resolve ``env.ladder``/``env.levels`` into per-level ``gymnasium.make`` arguments.
+
+    Generic envs (``env.level_kwargs``): each level is made once here and its spaces checked.
+    """
+    builtin = _builtin_family(env.id)
+    if env.is_generic:
+        if builtin is not None:
+            raise ConfigError(
+                f"config field 'env.level_kwargs': {builtin.env_id} is a built-in family; choose "
+                f"its levels with env.ladder and env.levels instead"
+            )
+        return _plan_generic(env, sim_device)
+    if builtin is None:
+        family_of(env.id)  # unknown id -> ConfigError naming env.id
+        raise ConfigError(
+            f"config field 'env.level_kwargs': {env.id!r} is not a built-in family; give one "
+            f"gymnasium.make keyword dict per level, coarse to fine (docs/custom-env.md)"
+        )
+    fam = builtin
     table = _ladder_table(fam)
     if env.ladder not in table:
         raise ConfigError(
@@ -195,7 +390,8 @@ def make_env(
 
     if not 0 <= index < len(plan.make_kwargs):
         raise ValueError(f"index must be in [0, {len(plan.make_kwargs) - 1}], got {index}")
-    _import(plan.family.ladders_module, plan.family)
+    if not plan.family.generic:
+        _import(plan.family.ladders_module, plan.family)
     import mlprl.envs  # noqa: F401  (registers the ids)
 
     kwargs = dict(plan.make_kwargs[index])
@@ -204,6 +400,11 @@ def make_env(
     make_args: dict[str, Any] = {"disable_env_checker": True}
     if env.max_episode_steps is not None:
         make_args["max_episode_steps"] = env.max_episode_steps
+    if plan.family.generic:
+        where = f"config field 'env.level_kwargs' (level {index}: {env.id})"
+        return HistoryWindow(
+            _make_generic(env.id, kwargs, make_args, where), length=env.history_length
+        )
     try:
         inner = gym.make(plan.family.env_id, **make_args, **kwargs)
     except ModuleNotFoundError as exc:
@@ -252,9 +453,43 @@ def resolve_level(level: str | int, n_levels: int, where: str = "level") -> int:
     return idx
 
 
-def task_suite(env_id: str, suite: str) -> list[Task]:
-    """The tasks of a named suite for an environment id."""
+def _generic_tasks(env: EnvSettings, suite: str) -> list[Task]:
+    if suite != GENERIC_SUITE:
+        raise ConfigError(
+            f"config field 'eval.suite': a generic environment has the suite {GENERIC_SUITE!r} "
+            f"(env.tasks), got {suite!r}"
+        )
+    if env.tasks is None:
+        return [Task("default", {})]
+    out = []
+    for i, spec in enumerate(env.tasks):
+        goal = _goal_of(spec.options)
+        if spec.label is not None:
+            label = spec.label
+        elif goal is not None:
+            label = f"{math.degrees(goal):+.0f}°"
+        else:
+            label = ", ".join(f"{k}={v}" for k, v in spec.options.items()) or f"task {i}"
+        out.append(Task(label, dict(spec.options), goal))
+    return out
+
+
+def task_suite(env: EnvSettings | str, suite: str) -> list[Task]:
+    """The tasks of a named suite for an environment (its settings, or a built-in family's id).
+
+    A generic environment's tasks live in ``env.tasks``, so it needs the settings.
+    """
+    if isinstance(env, EnvSettings):
+        if env.is_generic:
+            return _generic_tasks(env, suite)
+        env = env.id
+    env_id = env
     fam = family_of(env_id)
+    if fam.generic:
+        raise ConfigError(
+            f"config field 'env.id': the tasks of the generic environment {env_id!r} are in "
+            f"env.tasks; task_suite needs the env settings, not the id"
+        )
     if fam.kind == "attitude":
         if fam.name == "toy":
             toy = _import("mlprl.envs.toy", fam)
@@ -285,6 +520,8 @@ def task_suite(env_id: str, suite: str) -> list[Task]:
 def default_suite(env_id: str) -> str:
     """The suite used when a config names none that fits (first suite of the family)."""
     fam = family_of(env_id)
+    if fam.generic:
+        return GENERIC_SUITE
     if fam.kind == "attitude":
         return "jfc21"
     sets = _import(fam.tasks_module, fam).TASK_SETS

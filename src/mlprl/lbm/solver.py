@@ -161,6 +161,13 @@ class LBM:
         self.node_updates = 0
         self._backend = None
         if device == "cuda":
+            from numba import cuda
+
+            if not cuda.is_available():
+                raise RuntimeError(
+                    "device='cuda' needs a CUDA GPU visible to numba-cuda (or "
+                    "NUMBA_ENABLE_CUDASIM=1 for the simulator); use device='cpu'"
+                )
             from .kernels_cuda import CudaBackend
 
             self._backend = CudaBackend(self)

@@ -25,8 +25,18 @@ One LBM step (explicit, staggered coupling; MuJoCo time step ``h`` divides the L
    density ``sum_m F_m dV_m delta(x - X_m)`` becomes the solver's Guo force field;
 3. the fluid advances one step (t -> t + dt);
 4. each link receives ``-sum_m F_m dV_m`` over its markers, with the torque about its centre of
-   mass, through ``xfrc_applied`` (converted to N and N m); MuJoCo advances ``dt / h`` steps with
-   that wrench held, the joint torques from the actions and the joint springs.
+   mass, through ``xfrc_applied`` (converted to N and N m), plus the added-mass correction below;
+   MuJoCo advances ``dt / h`` steps with that wrench held, the joint torques from the actions
+   and the joint springs.
+
+Added-mass stabilisation. A link whose markers force about as much water as it weighs makes the
+explicit coupling unstable (the classic added-mass instability of partitioned schemes; the tail
+links are 0.4-0.7 kg against ~0.6 kg of forced water at 25 cells/m). Each marker carries a
+virtual point mass ``M_m = added_mass_factor * rho * area_m * dx`` that the env adds to the
+link's MuJoCo inertia (:func:`fish_markers`, :class:`mlprl.bodies.fish.VirtualMasses`), and the
+force ``M_m a_m`` with the marker's acceleration over the previous LBM step is added back, so the
+converged dynamics is the true one (error ``M (a_n - a_{n-1})``, first order in dt; its effect on
+the swimming speed is measured in docs/fish.md).
 
 The force on the fish is minus the force spread into the fluid, marker by marker, so the momentum
 balance holds to round-off (tested). The interior fluid's inertia (``d/dt`` of the momentum inside

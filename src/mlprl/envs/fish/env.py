@@ -44,7 +44,7 @@ class FishCruisingEnv(gym.Env):
 
     ``Box(-1, 1, (4,), float32)``: torques of the joints ``spine``, ``spine01``, ``spine02``,
     ``spine03`` (nose to tail) as fractions of the 2 N·m effort limit; positive bends the tail to
-    the fish's left. Held for the 0.2 s control step.
+    the fish's right (-y in the head frame). Held for the 0.2 s control step.
 
     ## Observation Space
 
