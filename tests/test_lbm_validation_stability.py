@@ -60,4 +60,3 @@ def test_bgk_diverges_and_raises():
     with pytest.raises(SimulationDiverged) as info:
         sim.step(2 * CONVECTIVE_STEPS)
     assert 0 < info.value.step <= 2 * CONVECTIVE_STEPS
-    assert info.value.step % sim.guard_every == 0

@@ -237,8 +237,10 @@ def _check_generic(env: EnvSettings, make_kwargs: Sequence[dict[str, Any]]) -> b
     layout = None
     attitude = env.tasks is not None and all(_goal_of(t.options) is not None for t in env.tasks)
     for i, kw in enumerate(make_kwargs):
-        where = f"config field 'env.level_kwargs' (level {i}: {env.id})"
-        made = _make_generic(env.id, kw, {"disable_env_checker": True}, where)
+        made = _make_generic(
+            env.id, kw, {"disable_env_checker": True}, f"config field 'env.level_kwargs' (level {i})"
+        )
+        where = f"config field 'env.id': {env.id} (level {i}, {kw})"
         try:
             here = (_space_layout(made.observation_space, where), _action_dim(made.action_space, where))
             if layout is not None and here != layout:
@@ -247,8 +249,7 @@ def _check_generic(env: EnvSettings, make_kwargs: Sequence[dict[str, Any]]) -> b
                     f"{layout}; every level must share the spaces"
                 )
             layout = here
-            if i == 0 and attitude:
-                assert env.tasks is not None
+            if i == 0 and attitude and env.tasks:
                 made.reset(seed=0, options=env.tasks[0].options)
                 info = made.step(np.zeros(made.action_space.shape, dtype=np.float32))[4]
                 attitude = "angle" in info
@@ -320,9 +321,9 @@ def _plan_generic(env: EnvSettings, sim_device: str) -> LadderPlan:
             f"config field 'devices.sim_device': a generic environment gets no device keyword; "
             f"put it in env.level_kwargs and keep sim_device cpu, got {sim_device!r}"
         )
-    assert env.level_kwargs is not None
-    levels = tuple(range(len(env.level_kwargs))) if env.levels is None else tuple(env.levels)
-    kwargs = tuple({**env.level_kwargs[lvl], **env.kwargs} for lvl in levels)
+    level_kwargs = list(env.level_kwargs or [])
+    levels = tuple(range(len(level_kwargs))) if env.levels is None else tuple(env.levels)
+    kwargs = tuple({**level_kwargs[lvl], **env.kwargs} for lvl in levels)
     base = family_of(env.id)
     kind = "attitude" if _check_generic(env, kwargs) else "generic"
     fam = Family(base.name, env.id, kind, "", "", renders=False, generic=True)
@@ -401,7 +402,7 @@ def make_env(
     if env.max_episode_steps is not None:
         make_args["max_episode_steps"] = env.max_episode_steps
     if plan.family.generic:
-        where = f"config field 'env.level_kwargs' (level {index}: {env.id})"
+        where = f"config field 'env.level_kwargs' (level {index})"
         return HistoryWindow(
             _make_generic(env.id, kwargs, make_args, where), length=env.history_length
         )

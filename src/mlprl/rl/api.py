@@ -3,6 +3,7 @@
 API version 1 (12:00, first published). Changes after publication are listed here:
 
 - (none yet; ``PIDConfig.episode_steps_cap`` was added before 12:05)
+- ``Method.buffer_size`` (read-only counter) added; nothing else changed.
 
 Experiments code against this module only: build a method with :func:`make_method`, run it with
 :meth:`Method.train` (resumable), evaluate with :meth:`Method.act` or
@@ -373,6 +374,7 @@ class Method(abc.ABC):
     """A training method: progressive SAC, SAC, SAC w/ multi-resolution, or PID.
 
     Counters (read-only from outside): ``global_step`` (environment steps of training),
+    ``buffer_size`` (transitions in the replay buffer),
     ``stage_index`` (index into ``stage_plan`` of the running or next stage; ``len(stage_plan)``
     when finished), ``lattice_updates_total`` (sum of ``info["lattice_updates"]`` over every reset
     and step of training), ``stage_timeline`` (one dict per started stage: ``stage``, ``kind``,
@@ -391,6 +393,13 @@ class Method(abc.ABC):
     @abc.abstractmethod
     def stage_plan(self) -> list[StagePlan]:
         """The stages this method runs, in order."""
+
+    @property
+    def buffer_size(self) -> int:
+        """Transitions now held in the replay buffer (``buffer.size``); 0 for a method without
+        one (``pid``)."""
+        buffer = getattr(self, "buffer", None)
+        return 0 if buffer is None else int(buffer.size)
 
     @property
     def finished(self) -> bool:
