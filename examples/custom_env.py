@@ -61,8 +61,10 @@ LEVELS = [{"substeps": 1, "sensor_lag": 1}, {"substeps": 10, "sensor_lag": 0}]
 gym.register("examples/LaggedPendulum-v0", entry_point=LaggedPendulum, max_episode_steps=100)
 
 
-def main(steps: int = 600) -> None:
+def main(steps: int = 1500) -> None:
     """Progressive SAC on the two levels through the Python API, then one deterministic episode."""
+    import torch
+
     from mlprl.envs.wrappers import HistoryWindow
     from mlprl.rl.api import MethodConfig, make_method
     from mlprl.rl.config import SACConfig
@@ -70,8 +72,9 @@ def main(steps: int = 600) -> None:
     def factory(kw):
         return lambda: HistoryWindow(gym.make("examples/LaggedPendulum-v0", **kw), length=8)
 
+    torch.set_num_threads(1)  # small networks: one thread is fastest
     sac = SACConfig(batch_size=64, hidden_sizes=(64, 64), learning_starts=200)
-    cfg = MethodConfig(sac=sac, level_steps=(steps, steps // 2), filter_steps=steps // 4)
+    cfg = MethodConfig(sac=sac, level_steps=(steps, steps // 2), filter_steps=steps // 5)
     method = make_method("progressive", [factory(kw) for kw in LEVELS], cfg)
     method.train()
     env = factory(LEVELS[-1])()

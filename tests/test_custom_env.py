@@ -141,8 +141,10 @@ BAD = [
      "NoSuchClass"),
     ("id: examples.custom_env:LaggedPendulum\n  level_kwargs: []",
      "config field 'env.level_kwargs'", "at least one level"),
-    ("id: examples.custom_env:LaggedPendulum\n  level_kwargs: [{bogus: 1}]",
-     "config field 'env.level_kwargs'", "bogus"),
+    ("id: examples.custom_env:LaggedPendulum\n  level_kwargs: [{bogus: 1}]\n"
+     "  max_episode_steps: 10", "config field 'env.level_kwargs'", "bogus"),
+    ("id: examples.custom_env:LaggedPendulum\n  level_kwargs: [{}]",
+     "config field 'env.max_episode_steps'", "horizon"),
     ("id: examples.custom_env:LaggedPendulum", "config field 'env.level_kwargs'", "not a built-in"),
 ]
 
@@ -186,3 +188,17 @@ def test_packaged_demo_config_equals_the_checkout_copy() -> None:
 
     packaged = files("mlprl.experiments").joinpath("defaults/demo.yaml").read_text()
     assert packaged == (ROOT / "configs" / "demo.yaml").read_text()
+
+
+def test_demo_falls_back_to_the_packaged_config(monkeypatch, tmp_path: Path) -> None:
+    """Without a source checkout (no configs/demo.yaml) the demo loads the packaged copy."""
+    from mlprl.experiments import demo
+
+    monkeypatch.setattr(demo, "default_demo_file", lambda: tmp_path / "missing.yaml")
+    text, where = demo.default_demo_text()
+    assert where.endswith("defaults/demo.yaml")
+    settings, cfg = demo.load_demo(None, [])
+    assert text == (ROOT / "configs" / "demo.yaml").read_text()
+    assert (cfg.env.id, cfg.env.ladder, settings.methods) == (
+        "mlprl/JetFlowControl-v0", "cpu", ["progressive", "sac", "pid"]
+    )

@@ -314,7 +314,7 @@ class TrainSettings(_Section):
     eval_every_seconds: float | None = Field(None, gt=0.0, le=1e8)
     """Also evaluate each time this many more seconds of training wall time have passed (``null`` = steps only); robust spacing of the Fig. 4 points when the step rate is not known in advance."""
     eval_tasks: list[int] = Field(default_factory=lambda: [2, 6, 10, 14, 18])
-    """Indices into the ``eval.suite`` tasks of the periodic evaluation (jfc21 default: -40, -20, 0, +20, +40 degrees): a cheap subset of the suite."""
+    """Indices into the ``eval.suite`` tasks of the periodic evaluation (jfc21 default: -40, -20, 0, +20, +40 degrees; generic envs: all of ``env.tasks``): a cheap subset of the suite."""
     eval_level: Literal["finest", "current"] = "finest"
     """Level of the periodic evaluation: the finest level (comparable across methods) or the level being trained."""
     log_every_steps: int = Field(50, ge=1, le=1_000_000)
@@ -332,7 +332,7 @@ class EvalSettings(_Section):
     """The task-suite evaluation (Table II) and its metrics."""
 
     suite: str = "jfc21"
-    """Task suite: ``jfc21`` = 21 goals from -50 to +50 degrees in 5-degree steps (jet and toy); fish: a name of ``mlprl.envs.fish.tasks.TASK_SETS``."""
+    """Task suite: ``jfc21`` = 21 goals from -50 to +50 degrees in 5-degree steps (jet and toy); fish: a name of ``mlprl.envs.fish.tasks.TASK_SETS``; generic envs: ``tasks`` (``env.tasks``, the default there)."""
     level: Literal["finest", "coarsest"] | int = "finest"
     """Ladder level the policy is evaluated at (index into the levels used, or finest/coarsest)."""
     stable_tolerance_deg: float = Field(1.0, gt=0.0, le=90.0)
@@ -578,7 +578,7 @@ def config_reference() -> str:
                 getattr(ann, "__name__", None) or str(ann)
             )
             desc = (field.description or "").replace("|", "\\|").replace("\n", " ")
-            type_name = type_name.replace("|", "\\|")
+            type_name = type_name.replace("mlprl.experiments.config.", "").replace("|", "\\|")
             rows.append(f"| `{prefix}{name}` | `{type_name}` | `{default!r}` | {desc} |")
 
     walk(ExperimentConfig, "")

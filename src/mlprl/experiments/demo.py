@@ -1,6 +1,7 @@
 """``mlprl demo``: progressive SAC against plain SAC (equal wall time) and PID, evaluated and reported.
 
-The demo file (``configs/demo.yaml``) has two sections: ``demo`` (:class:`DemoSettings`, the
+The demo file (``configs/demo.yaml``; the package ships a copy as
+``mlprl/experiments/defaults/demo.yaml`` for installs without a checkout) has two sections: ``demo`` (:class:`DemoSettings`, the
 planner) and ``experiment`` (an :class:`ExperimentConfig` shared by every method; ``method`` and
 the budgets are set by the planner).
 
@@ -80,21 +81,47 @@ class DemoSettings(BaseModel):
     ``minutes`` on this machine is used; ``null`` = only ``experiment.env.levels``."""
 
 
+PACKAGED_DEMO = "defaults/demo.yaml"
+"""The demo's default config inside :mod:`mlprl.experiments` (package data; a copy of
+``configs/demo.yaml``, kept equal by ``tests/test_custom_env.py``)."""
+
+
 def default_demo_file() -> Path:
-    """``configs/demo.yaml`` of the source checkout this package runs from."""
+    """``configs/demo.yaml`` of the source checkout this package runs from, if there is one."""
     import mlprl
 
     return Path(mlprl.__file__).resolve().parents[2] / "configs" / "demo.yaml"
 
 
+def default_demo_text() -> tuple[str, str]:
+    """(text, where) of the default demo config: the checkout's ``configs/demo.yaml`` when the
+    package runs from a source checkout, else the copy shipped inside the package."""
+    checkout = default_demo_file()
+    if checkout.is_file():
+        return checkout.read_text(), str(checkout)
+    from importlib.resources import files
+
+    packaged = files("mlprl.experiments").joinpath(PACKAGED_DEMO)
+    if not packaged.is_file():
+        raise ConfigError(
+            "the packaged demo config mlprl/experiments/defaults/demo.yaml is missing from this "
+            "installation (give --config FILE)"
+        )
+    return packaged.read_text(), f"mlprl.experiments/{PACKAGED_DEMO}"
+
+
 def load_demo(path: str | Path | None, overrides: list[str]) -> tuple[DemoSettings, ExperimentConfig]:
     """Read a demo file; ``--set demo.x=...`` goes to the planner, other keys to the experiment."""
-    path = Path(path) if path is not None else default_demo_file()
-    if not path.is_file():
-        raise ConfigError(f"demo config {str(path)!r} does not exist (give --config FILE)")
-    data = parse_yaml(path.read_text(), str(path)) or {}
+    if path is None:
+        text, where = default_demo_text()
+    else:
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"demo config {str(path)!r} does not exist (give --config FILE)")
+        text, where = path.read_text(), str(path)
+    data = parse_yaml(text, where) or {}
     if not isinstance(data, dict) or set(data) - {"demo", "experiment"}:
-        raise ConfigError(f"{path}: the demo file has two sections, demo and experiment")
+        raise ConfigError(f"{where}: the demo file has two sections, demo and experiment")
     demo_data = dict(data.get("demo") or {})
     exp_data = dict(data.get("experiment") or {})
     demo_over = [o[len("demo."):] for o in overrides if o.startswith("demo.")]
@@ -109,7 +136,7 @@ def load_demo(path: str | Path | None, overrides: list[str]) -> tuple[DemoSettin
             for e in exc.errors()
         ]
         raise ConfigError("; ".join(msgs)) from None
-    return demo, build_config(exp_data, exp_over, where=str(path))
+    return demo, build_config(exp_data, exp_over, where=where)
 
 
 # ---------------------------------------------------------------------------------- measuring
@@ -130,7 +157,7 @@ def measure_costs(cfg: ExperimentConfig, probe_steps: int) -> dict[str, Any]:
             obs_dim = sum(int(np.prod(s.shape)) for s in env.observation_space.spaces.values())
             action_dim = int(env.action_space.shape[0])
             horizon = env.spec.max_episode_steps if env.spec is not None else horizon
-            tasks = task_suite(cfg.env.id, cfg.eval.suite)
+            tasks = task_suite(cfg.env, cfg.eval.suite)
             env.reset(seed=0, options=tasks[len(tasks) // 2].options)
             action = np.full(action_dim, 0.3, dtype=np.float32)
             env.step(action)  # warm-up (compilation, caches)
@@ -183,7 +210,7 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
     t_fine = levels[-1]["step_s"]
     t_upd = costs["update_s"]
     horizon = costs["horizon"]
-    n_tasks = len(task_suite(cfg.env.id, cfg.eval.suite))
+    n_tasks = len(task_suite(cfg.env, cfg.eval.suite))
     act_s = 0.1 * t_upd  # a forward pass of the actor, roughly
     episode_fine = horizon * (t_fine + act_s)
     suite_s = n_tasks * episode_fine

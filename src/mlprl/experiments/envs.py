@@ -325,6 +325,13 @@ def _plan_generic(env: EnvSettings, sim_device: str) -> LadderPlan:
     levels = tuple(range(len(level_kwargs))) if env.levels is None else tuple(env.levels)
     kwargs = tuple({**level_kwargs[lvl], **env.kwargs} for lvl in levels)
     base = family_of(env.id)
+    target = _resolve_generic(env.id)
+    spec = target if isinstance(target, gym.envs.registration.EnvSpec) else gym.spec(target)
+    if env.max_episode_steps is None and spec.max_episode_steps is None:
+        raise ConfigError(
+            f"config field 'env.max_episode_steps': {env.id} has no registered episode horizon; "
+            f"set one (evaluation episodes must end), e.g. max_episode_steps: 200"
+        )
     kind = "attitude" if _check_generic(env, kwargs) else "generic"
     fam = Family(base.name, env.id, kind, "", "", renders=False, generic=True)
     return LadderPlan(fam, env.ladder, levels, kwargs)

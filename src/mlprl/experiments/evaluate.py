@@ -100,6 +100,12 @@ def _distance(info: dict[str, Any]) -> float | None:
     return None
 
 
+def _success_ratio(results: list[dict[str, Any]]) -> float | None:
+    """Share of successful tasks; ``None`` when no task reports success (generic envs)."""
+    known = [bool(r["success"]) for r in results if r.get("success") is not None]
+    return float(np.mean(known)) if known else None
+
+
 def task_metrics(task: Task, trace: EpisodeTrace, settings: EvalSettings, kind: str) -> dict[str, Any]:
     """Per-task metrics as a JSON-ready dict (attitude: see :class:`metrics.TaskResult`)."""
     if kind == "attitude":
@@ -118,9 +124,12 @@ def task_metrics(task: Task, trace: EpisodeTrace, settings: EvalSettings, kind: 
         ).to_dict()
     else:
         info = trace.last_info
-        reached = bool(info["success"]) if "success" in info else (
-            trace.terminated and not trace.diverged
-        )
+        if "success" in info:
+            reached = bool(info["success"])
+        elif kind == "generic":
+            reached = None  # a user env that does not report success: unknown, not guessed
+        else:
+            reached = trace.terminated and not trace.diverged
         rewards = np.asarray(trace.rewards, dtype=np.float64)
         res = {
             "steps": int(rewards.size),
@@ -153,7 +162,7 @@ def summarize_tasks(results: Sequence[dict[str, Any]], kind: str) -> dict[str, A
         "avg_reward_per_step": float(np.mean([r["avg_reward_per_step"] for r in results])),
         "pre_exits": int(sum(r["pre_exit"] for r in results)),
         "stable_duration": None,
-        "success_ratio": float(np.mean([r["success"] for r in results])),
+        "success_ratio": _success_ratio(results),
         "lattice_updates": int(sum(r["lattice_updates"] for r in results)),
     }
 

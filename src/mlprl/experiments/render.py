@@ -36,8 +36,8 @@ def schematic_frame(info: dict[str, Any], action: np.ndarray | None, title: str,
     ax.add_patch(matplotlib.patches.Circle((0, 0), 0.45, color="#b0b0b0"))
     ax.plot([0, math.cos(goal)], [0, math.sin(goal)], "--", color="tab:green", lw=2)
     ax.plot([0, 0.45 * math.cos(angle)], [0, 0.45 * math.sin(angle)], color="black", lw=3)
-    if action is not None:
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
+    a = None if action is None else np.asarray(action, dtype=np.float64).reshape(-1)
+    if a is not None and a.size >= 2:  # jet-like actions: (direction, speed)
         speed = (float(np.clip(a[1], -1, 1)) + 1.0) / 2.0
         if speed > 1e-3:
             # the jet leaves the nozzle (at the marker) deflected from the outward radius by a0 * 60°

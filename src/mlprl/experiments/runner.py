@@ -59,6 +59,12 @@ from mlprl.experiments.runfolder import (
     run_name,
 )
 
+
+def _ratio_text(value: float | None) -> str:
+    """A success ratio for log lines; ``n/a`` when the env does not report success."""
+    return "n/a" if value is None else f"{value:.2f}"
+
+
 EVAL_KEYS = ("avg_reward_per_step", "success_ratio", "pre_exits", "stable_duration")
 """Summary entries logged as ``eval/<key>`` by the periodic evaluation."""
 
@@ -104,7 +110,7 @@ class TrainingRun:
         self.plan = plan_ladder(config.env, config.devices.sim_device)
         self.family = self.plan.family
         self.n_levels = len(self.plan.make_kwargs)
-        self.tasks = task_suite(config.env.id, config.eval.suite)
+        self.tasks = task_suite(config.env, config.eval.suite)
         for i in config.train.eval_tasks:
             if i >= len(self.tasks):
                 raise ConfigError(
@@ -173,7 +179,7 @@ class TrainingRun:
 
         family = family_of(config.env.id)
         plan_ladder(config.env, config.devices.sim_device)  # validate before creating folders
-        task_suite(config.env.id, config.eval.suite)
+        task_suite(config.env, config.eval.suite)
         apply_devices(config)
         name = run_name(family.name, config.method, config.seed)
         run_dir = create_run_dir(out_root, name)
@@ -355,7 +361,7 @@ class TrainingRun:
         self._last_eval_wall = self.train_wall_s()
         self._say(
             f"eval at step {self.method.global_step}: reward/step {summary['avg_reward_per_step']:.3f},"
-            f" success {summary['success_ratio']:.2f} ({len(tr.eval_tasks)} tasks, L{level})"
+            f" success {_ratio_text(summary['success_ratio'])} ({len(tr.eval_tasks)} tasks, L{level})"
         )
         return result
 
@@ -551,7 +557,7 @@ def evaluate_method(
     variants: bool = True,
 ) -> dict[str, Any]:
     """Evaluate the final policy (and, for progressive runs, each ablation step) on a suite."""
-    tasks = run.tasks if suite is None else task_suite(run.config.env.id, suite)
+    tasks = run.tasks if suite is None else task_suite(run.config.env, suite)
     env = make_env(run.plan, level, run.config.env)
     policies: dict[str, Any] = {}
     try:

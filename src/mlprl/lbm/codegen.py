@@ -2,8 +2,10 @@
 
 The per-cell math (moments, equilibrium, collision, Guo forcing) of every lattice x collision pair
 is emitted once, fully unrolled with the lattice's velocities and weights, as a scalar
-``numba.njit(inline="always")`` function ``cell_<lattice>_<model>[_f]`` that takes the q
-incoming populations (and the force) and returns the q post-collision populations. Both targets
+``numba.njit(forceinline=True)`` function ``cell_<lattice>_<model>[_f]`` that takes the q
+incoming populations (and the force) and returns the q post-collision populations (LLVM-level
+inlining: numba types each function once, which roughly halves compile time against numba-IR
+``inline="always"``). Both targets
 call these same functions: the CPU row kernels ``step_<lattice>_<model>`` (emitted here, inner
 loop over the contiguous axis, which LLVM vectorises) and the CUDA kernels of
 :mod:`mlprl.lbm.kernels_cuda` (one thread per node). This is the sharing scheme of the CPU and
@@ -65,7 +67,7 @@ def cell_source(name: str, model: str, force: bool) -> str:
     fn = f"cell_{name.lower()}_{model}" + ("_f" if force else "")
     fs = [f"f{i}" for i in range(q)]
     args = "fq" + (", fx, fy, fz" if force else "") + ", k"
-    L = ["@njit(inline=\"always\", **_CELL_OPTS)", f"def {fn}({args}):"]
+    L = ["@njit(**_CELL_OPTS)", f"def {fn}({args}):"]
     L.append("    " + ", ".join(fs) + " = fq")
     L.append("    " + ", ".join(CONSTS) + " = k")
     L.append("    zero = one - one")
@@ -299,7 +301,7 @@ def node_source(name: str, model: str) -> str:
     q = lat.q
     tag = f"{name.lower()}_{model}"
     pops = ", ".join(f"tmp[{i}, 0]" for i in range(q))
-    L = ["@njit(inline=\"always\", **_CELL_OPTS)",
+    L = ["@njit(**_CELL_OPTS)",
          f"def node_{tag}(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,",
          "        face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):",
          "    t = ntype[b, x, y, z]",
@@ -359,7 +361,7 @@ from .stack import stack_buffer
 BLOCK = {BLOCK}
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
-_CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
+_CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy", forceinline=True)
 '''
 
 

@@ -36,10 +36,10 @@ from .stack import stack_buffer
 BLOCK = 64
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
-_CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy")
+_CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy", forceinline=True)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d2q9_bgk(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -82,7 +82,7 @@ def cell_d2q9_bgk(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d2q9_bgk_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -136,7 +136,7 @@ def cell_d2q9_bgk_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
@@ -267,7 +267,7 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                            face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d2q9_trt(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -318,7 +318,7 @@ def cell_d2q9_trt(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d2q9_trt_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -389,7 +389,7 @@ def cell_d2q9_trt_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
@@ -520,7 +520,7 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                            face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d2q9_rbgk_smagorinsky(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -570,7 +570,7 @@ def cell_d2q9_rbgk_smagorinsky(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d2q9_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -631,7 +631,7 @@ def cell_d2q9_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
@@ -762,7 +762,7 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                            face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q19_bgk(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -837,7 +837,7 @@ def cell_d3q19_bgk(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q19_bgk_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -933,7 +933,7 @@ def cell_d3q19_bgk_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d3q19_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
@@ -1196,7 +1196,7 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                            face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q19_trt(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -1289,7 +1289,7 @@ def cell_d3q19_trt(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q19_trt_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -1422,7 +1422,7 @@ def cell_d3q19_trt_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d3q19_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
@@ -1685,7 +1685,7 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                            face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q19_rbgk_smagorinsky(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -1770,7 +1770,7 @@ def cell_d3q19_rbgk_smagorinsky(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q19_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -1876,7 +1876,7 @@ def cell_d3q19_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d3q19_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
@@ -2139,7 +2139,7 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                            face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q27_bgk(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -2238,7 +2238,7 @@ def cell_d3q27_bgk(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q27_bgk_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -2366,7 +2366,7 @@ def cell_d3q27_bgk_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d3q27_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
@@ -2701,7 +2701,7 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                            face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q27_trt(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -2826,7 +2826,7 @@ def cell_d3q27_trt(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q27_trt_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -3007,7 +3007,7 @@ def cell_d3q27_trt_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d3q27_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
@@ -3342,7 +3342,7 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                            face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q27_rbgk_smagorinsky(fq, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -3451,7 +3451,7 @@ def cell_d3q27_rbgk_smagorinsky(fq, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def cell_d3q27_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     f0, f1, f2, f3, f4, f5, f6, f7, f8, f9, f10, f11, f12, f13, f14, f15, f16, f17, f18, f19, f20, f21, f22, f23, f24, f25, f26 = fq
     one, k3, k45, k15, k9, half, cs2, two, omega, omega_m, tau0, smag, d3, wc0, wc1, wc2, wc3 = k
@@ -3589,7 +3589,7 @@ def cell_d3q27_rbgk_smagorinsky_f(fq, fx, fy, fz, k):
     return (o0, o1, o2, o3, o4, o5, o6, o7, o8, o9, o10, o11, o12, o13, o14, o15, o16, o17, o18, o19, o20, o21, o22, o23, o24, o25, o26,)
 
 
-@njit(inline="always", **_CELL_OPTS)
+@njit(**_CELL_OPTS)
 def node_d3q27_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz):
     t = ntype[b, x, y, z]
