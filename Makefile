@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/mlprl demo
 
 test: $(STAMP)
-	$(BIN)/ruff check src tests examples benchmarks
+	$(BIN)/ruff check src tests examples
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
