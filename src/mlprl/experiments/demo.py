@@ -52,7 +52,7 @@ class DemoSettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True)
 
-    minutes: float = Field(20.0, gt=0.0, le=24 * 60.0)
+    minutes: float = Field(15.0, gt=0.0, le=24 * 60.0)
     """Target total duration (training, evaluations, report); ``--minutes`` overrides it."""
     methods: list[Literal["progressive", "sac", "sac-mr", "pid"]] = Field(
         default_factory=lambda: ["progressive", "sac", "pid"]

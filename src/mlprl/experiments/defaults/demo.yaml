@@ -4,7 +4,7 @@
 # training at the coarse level saves real time (the report shows the split). The planner measures
 # this machine's costs first and sizes the budgets to end in about `minutes`.
 demo:
-  minutes: 20
+  minutes: 15
   methods: [progressive, sac, pid]
   parallel: 2            # two concurrent training processes, one core each
   base_share: 0.6        # progressive: share of the training time at 64x128
