@@ -235,7 +235,6 @@ def kernel_source(name: str, model: str, blocked: bool = True) -> str:
           "            g1 = force[fb, 1, fxr, fyr]",
           "            g2 = force[fb, 2, fxr, fyr]"]
 
-    store = "\n".join(f"                d{i}[z] = o[{i}]" for i in range(q))
     cell = f"cell_{tag}"
     def loads(zm: str, zp: str) -> str:
         return ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', zm, zp)}]" for i in range(q))
@@ -252,12 +251,27 @@ def kernel_source(name: str, model: str, blocked: bool = True) -> str:
               store.replace("                d", "                    d")]
     else:
         ib = lambda i, j="j": f"ib[{i * BLOCK} + {j}]" if i else f"ib[{j}]"  # noqa: E731
-        L += ["            for z0 in range(1, nz - 1, BLOCK):",
-              "                nblk = min(BLOCK, nz - 1 - z0)"]
+        # blocks cover the whole row, ends included: a source outside the row wraps (right for
+        # FLUID end nodes; the others are redone on the scalar path below)
+        L += ["            for z0 in range(0, nz, BLOCK):",
+              "                nblk = min(BLOCK, nz - z0)",
+              "                jlo = 1 if z0 == 0 else 0",
+              "                jhi = nblk - 1 if z0 + nblk == nz else nblk"]
         for i in range(q):
-            zsrc = {0: "z0 + j", 1: "z0 + j - 1", -1: "z0 + j + 1"}[int(c[i, 2])]
-            L += ["                for j in range(nblk):",
-                  f"                    {ib(i)} = s{i}[{zsrc}]"]
+            cz = int(c[i, 2])
+            if cz == 0:
+                L += ["                for j in range(nblk):",
+                      f"                    {ib(i)} = s{i}[z0 + j]"]
+            elif cz == 1:
+                L += ["                for j in range(jlo, nblk):",
+                      f"                    {ib(i)} = s{i}[z0 + j - 1]",
+                      "                if jlo == 1:",
+                      f"                    {ib(i, '0')} = s{i}[nz - 1]"]
+            else:
+                L += ["                for j in range(jhi):",
+                      f"                    {ib(i)} = s{i}[z0 + j + 1]",
+                      "                if jhi < nblk:",
+                      f"                    {ib(i, 'jhi')} = s{i}[0]"]
         ins = ", ".join(ib(i) for i in range(q))
         outs = "\n".join(f"                        ob[{i * BLOCK} + j] = o[{i}]" for i in range(q))
         L += ["                if has_force:",
@@ -275,20 +289,32 @@ def kernel_source(name: str, model: str, blocked: bool = True) -> str:
         for i in range(q):
             L += ["                for j in range(nblk):",
                   f"                    d{i}[z0 + j] = ob[{i * BLOCK} + j]"]
+    L.append("            special = rowflag[b, x, y] != 0")
+    if not blocked:
+        # The row's two end nodes: a FLUID end node has no solid source and no link through a
+        # non-periodic face, so its z neighbours wrap; it is updated inline (a call of the node
+        # function would pay atomic reference-count updates of its array arguments, on cache
+        # lines that all threads share).
+        ends = loads("zm", "zp")
+        L += ["            for e in range(2 if nz > 1 else 1):",
+              "                z = 0 if e == 0 else nz - 1",
+              "                if special and ntype[b, x, y, z] != FLUID:",
+              "                    continue",
+              "                zm = z - 1 if z > 0 else nz - 1",
+              "                zp = z + 1 if z < nz - 1 else 0",
+              "                if has_force:",
+              f"                    o = {cell}_f(({ends},), g0[z], g1[z], g2[z], k)",
+              "                else:",
+              f"                    o = {cell}(({ends},), k)",
+              store]
     L += [
-          "            special = rowflag[b, x, y] != 0",
-          "            nscan = nz if special else (2 if nz > 1 else 1)",
-          "            for e in range(nscan):",
-          "                if special:",
-          "                    z = e",
-          "                    t = ntype[b, x, y, z]",
-          "                else:",
-          "                    z = 0 if e == 0 else nz - 1",
-          "                    t = FLUID",
-          "                if t == FLUID and 0 < z < nz - 1:",
-          "                    continue",
-          f"                node_{tag}(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,",
-          "                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)"]
+          # rows holding a non-plain node: those nodes on the scalar path
+          "            if special:",
+          "                for z in range(nz):",
+          "                    if ntype[b, x, y, z] != FLUID:",
+          f"                        node_{tag}(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,",
+          "                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,",
+          "                                   k, px, py, pz)"]
     return "\n".join(L) + "\n"
 
 

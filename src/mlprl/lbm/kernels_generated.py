@@ -253,18 +253,31 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     d7[z] = o[7]
                     d8[z] = o[8]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
                     continue
-                node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d2q9_bgk_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d2q9_bgk((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -506,18 +519,31 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     d7[z] = o[7]
                     d8[z] = o[8]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
                     continue
-                node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d2q9_trt_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d2q9_trt((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -748,18 +774,31 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                     d7[z] = o[7]
                     d8[z] = o[8]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
                     continue
-                node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -1055,44 +1094,66 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
+            for z0 in range(0, nz, BLOCK):
+                nblk = min(BLOCK, nz - z0)
+                jlo = 1 if z0 == 0 else 0
+                jhi = nblk - 1 if z0 + nblk == nz else nblk
                 for j in range(nblk):
                     ib[j] = s0[z0 + j]
                 for j in range(nblk):
                     ib[64 + j] = s1[z0 + j]
                 for j in range(nblk):
                     ib[128 + j] = s2[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[192 + j] = s3[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[192 + 0] = s3[nz - 1]
+                for j in range(jhi):
                     ib[256 + j] = s4[z0 + j + 1]
+                if jhi < nblk:
+                    ib[256 + jhi] = s4[0]
                 for j in range(nblk):
                     ib[320 + j] = s5[z0 + j]
                 for j in range(nblk):
                     ib[384 + j] = s6[z0 + j]
                 for j in range(nblk):
                     ib[448 + j] = s7[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[512 + j] = s8[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[512 + 0] = s8[nz - 1]
+                for j in range(jhi):
                     ib[576 + j] = s9[z0 + j + 1]
+                if jhi < nblk:
+                    ib[576 + jhi] = s9[0]
                 for j in range(nblk):
                     ib[640 + j] = s10[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[704 + j] = s11[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[704 + 0] = s11[nz - 1]
+                for j in range(jhi):
                     ib[768 + j] = s12[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[768 + jhi] = s12[0]
+                for j in range(jlo, nblk):
                     ib[832 + j] = s13[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[832 + 0] = s13[nz - 1]
+                for j in range(jhi):
                     ib[896 + j] = s14[z0 + j + 1]
+                if jhi < nblk:
+                    ib[896 + jhi] = s14[0]
                 for j in range(nblk):
                     ib[960 + j] = s15[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1024 + j] = s16[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1024 + 0] = s16[nz - 1]
+                for j in range(jhi):
                     ib[1088 + j] = s17[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1088 + jhi] = s17[0]
                 for j in range(nblk):
                     ib[1152 + j] = s18[z0 + j]
                 if has_force:
@@ -1182,18 +1243,12 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 for j in range(nblk):
                     d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
-                    continue
-                node_d3q19_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d3q19_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -1544,44 +1599,66 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
+            for z0 in range(0, nz, BLOCK):
+                nblk = min(BLOCK, nz - z0)
+                jlo = 1 if z0 == 0 else 0
+                jhi = nblk - 1 if z0 + nblk == nz else nblk
                 for j in range(nblk):
                     ib[j] = s0[z0 + j]
                 for j in range(nblk):
                     ib[64 + j] = s1[z0 + j]
                 for j in range(nblk):
                     ib[128 + j] = s2[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[192 + j] = s3[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[192 + 0] = s3[nz - 1]
+                for j in range(jhi):
                     ib[256 + j] = s4[z0 + j + 1]
+                if jhi < nblk:
+                    ib[256 + jhi] = s4[0]
                 for j in range(nblk):
                     ib[320 + j] = s5[z0 + j]
                 for j in range(nblk):
                     ib[384 + j] = s6[z0 + j]
                 for j in range(nblk):
                     ib[448 + j] = s7[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[512 + j] = s8[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[512 + 0] = s8[nz - 1]
+                for j in range(jhi):
                     ib[576 + j] = s9[z0 + j + 1]
+                if jhi < nblk:
+                    ib[576 + jhi] = s9[0]
                 for j in range(nblk):
                     ib[640 + j] = s10[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[704 + j] = s11[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[704 + 0] = s11[nz - 1]
+                for j in range(jhi):
                     ib[768 + j] = s12[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[768 + jhi] = s12[0]
+                for j in range(jlo, nblk):
                     ib[832 + j] = s13[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[832 + 0] = s13[nz - 1]
+                for j in range(jhi):
                     ib[896 + j] = s14[z0 + j + 1]
+                if jhi < nblk:
+                    ib[896 + jhi] = s14[0]
                 for j in range(nblk):
                     ib[960 + j] = s15[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1024 + j] = s16[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1024 + 0] = s16[nz - 1]
+                for j in range(jhi):
                     ib[1088 + j] = s17[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1088 + jhi] = s17[0]
                 for j in range(nblk):
                     ib[1152 + j] = s18[z0 + j]
                 if has_force:
@@ -1671,18 +1748,12 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 for j in range(nblk):
                     d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
-                    continue
-                node_d3q19_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d3q19_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -1998,44 +2069,66 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
+            for z0 in range(0, nz, BLOCK):
+                nblk = min(BLOCK, nz - z0)
+                jlo = 1 if z0 == 0 else 0
+                jhi = nblk - 1 if z0 + nblk == nz else nblk
                 for j in range(nblk):
                     ib[j] = s0[z0 + j]
                 for j in range(nblk):
                     ib[64 + j] = s1[z0 + j]
                 for j in range(nblk):
                     ib[128 + j] = s2[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[192 + j] = s3[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[192 + 0] = s3[nz - 1]
+                for j in range(jhi):
                     ib[256 + j] = s4[z0 + j + 1]
+                if jhi < nblk:
+                    ib[256 + jhi] = s4[0]
                 for j in range(nblk):
                     ib[320 + j] = s5[z0 + j]
                 for j in range(nblk):
                     ib[384 + j] = s6[z0 + j]
                 for j in range(nblk):
                     ib[448 + j] = s7[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[512 + j] = s8[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[512 + 0] = s8[nz - 1]
+                for j in range(jhi):
                     ib[576 + j] = s9[z0 + j + 1]
+                if jhi < nblk:
+                    ib[576 + jhi] = s9[0]
                 for j in range(nblk):
                     ib[640 + j] = s10[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[704 + j] = s11[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[704 + 0] = s11[nz - 1]
+                for j in range(jhi):
                     ib[768 + j] = s12[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[768 + jhi] = s12[0]
+                for j in range(jlo, nblk):
                     ib[832 + j] = s13[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[832 + 0] = s13[nz - 1]
+                for j in range(jhi):
                     ib[896 + j] = s14[z0 + j + 1]
+                if jhi < nblk:
+                    ib[896 + jhi] = s14[0]
                 for j in range(nblk):
                     ib[960 + j] = s15[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1024 + j] = s16[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1024 + 0] = s16[nz - 1]
+                for j in range(jhi):
                     ib[1088 + j] = s17[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1088 + jhi] = s17[0]
                 for j in range(nblk):
                     ib[1152 + j] = s18[z0 + j]
                 if has_force:
@@ -2125,18 +2218,12 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                 for j in range(nblk):
                     d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
-                    continue
-                node_d3q19_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d3q19_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -2512,62 +2599,100 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
+            for z0 in range(0, nz, BLOCK):
+                nblk = min(BLOCK, nz - z0)
+                jlo = 1 if z0 == 0 else 0
+                jhi = nblk - 1 if z0 + nblk == nz else nblk
                 for j in range(nblk):
                     ib[j] = s0[z0 + j]
                 for j in range(nblk):
                     ib[64 + j] = s1[z0 + j]
                 for j in range(nblk):
                     ib[128 + j] = s2[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[192 + j] = s3[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[192 + 0] = s3[nz - 1]
+                for j in range(jhi):
                     ib[256 + j] = s4[z0 + j + 1]
+                if jhi < nblk:
+                    ib[256 + jhi] = s4[0]
                 for j in range(nblk):
                     ib[320 + j] = s5[z0 + j]
                 for j in range(nblk):
                     ib[384 + j] = s6[z0 + j]
                 for j in range(nblk):
                     ib[448 + j] = s7[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[512 + j] = s8[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[512 + 0] = s8[nz - 1]
+                for j in range(jhi):
                     ib[576 + j] = s9[z0 + j + 1]
+                if jhi < nblk:
+                    ib[576 + jhi] = s9[0]
                 for j in range(nblk):
                     ib[640 + j] = s10[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[704 + j] = s11[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[704 + 0] = s11[nz - 1]
+                for j in range(jhi):
                     ib[768 + j] = s12[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[768 + jhi] = s12[0]
+                for j in range(jlo, nblk):
                     ib[832 + j] = s13[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[832 + 0] = s13[nz - 1]
+                for j in range(jhi):
                     ib[896 + j] = s14[z0 + j + 1]
+                if jhi < nblk:
+                    ib[896 + jhi] = s14[0]
                 for j in range(nblk):
                     ib[960 + j] = s15[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1024 + j] = s16[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1024 + 0] = s16[nz - 1]
+                for j in range(jhi):
                     ib[1088 + j] = s17[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1088 + jhi] = s17[0]
                 for j in range(nblk):
                     ib[1152 + j] = s18[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1216 + j] = s19[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1216 + 0] = s19[nz - 1]
+                for j in range(jhi):
                     ib[1280 + j] = s20[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1280 + jhi] = s20[0]
+                for j in range(jlo, nblk):
                     ib[1344 + j] = s21[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1344 + 0] = s21[nz - 1]
+                for j in range(jhi):
                     ib[1408 + j] = s22[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1408 + jhi] = s22[0]
+                for j in range(jlo, nblk):
                     ib[1472 + j] = s23[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1472 + 0] = s23[nz - 1]
+                for j in range(jhi):
                     ib[1536 + j] = s24[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1536 + jhi] = s24[0]
+                for j in range(jlo, nblk):
                     ib[1600 + j] = s25[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1600 + 0] = s25[nz - 1]
+                for j in range(jhi):
                     ib[1664 + j] = s26[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1664 + jhi] = s26[0]
                 if has_force:
                     for j in range(nblk):
                         gb[j] = g0[z0 + j]
@@ -2687,18 +2812,12 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 for j in range(nblk):
                     d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
-                    continue
-                node_d3q27_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d3q27_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -3153,62 +3272,100 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
+            for z0 in range(0, nz, BLOCK):
+                nblk = min(BLOCK, nz - z0)
+                jlo = 1 if z0 == 0 else 0
+                jhi = nblk - 1 if z0 + nblk == nz else nblk
                 for j in range(nblk):
                     ib[j] = s0[z0 + j]
                 for j in range(nblk):
                     ib[64 + j] = s1[z0 + j]
                 for j in range(nblk):
                     ib[128 + j] = s2[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[192 + j] = s3[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[192 + 0] = s3[nz - 1]
+                for j in range(jhi):
                     ib[256 + j] = s4[z0 + j + 1]
+                if jhi < nblk:
+                    ib[256 + jhi] = s4[0]
                 for j in range(nblk):
                     ib[320 + j] = s5[z0 + j]
                 for j in range(nblk):
                     ib[384 + j] = s6[z0 + j]
                 for j in range(nblk):
                     ib[448 + j] = s7[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[512 + j] = s8[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[512 + 0] = s8[nz - 1]
+                for j in range(jhi):
                     ib[576 + j] = s9[z0 + j + 1]
+                if jhi < nblk:
+                    ib[576 + jhi] = s9[0]
                 for j in range(nblk):
                     ib[640 + j] = s10[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[704 + j] = s11[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[704 + 0] = s11[nz - 1]
+                for j in range(jhi):
                     ib[768 + j] = s12[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[768 + jhi] = s12[0]
+                for j in range(jlo, nblk):
                     ib[832 + j] = s13[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[832 + 0] = s13[nz - 1]
+                for j in range(jhi):
                     ib[896 + j] = s14[z0 + j + 1]
+                if jhi < nblk:
+                    ib[896 + jhi] = s14[0]
                 for j in range(nblk):
                     ib[960 + j] = s15[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1024 + j] = s16[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1024 + 0] = s16[nz - 1]
+                for j in range(jhi):
                     ib[1088 + j] = s17[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1088 + jhi] = s17[0]
                 for j in range(nblk):
                     ib[1152 + j] = s18[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1216 + j] = s19[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1216 + 0] = s19[nz - 1]
+                for j in range(jhi):
                     ib[1280 + j] = s20[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1280 + jhi] = s20[0]
+                for j in range(jlo, nblk):
                     ib[1344 + j] = s21[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1344 + 0] = s21[nz - 1]
+                for j in range(jhi):
                     ib[1408 + j] = s22[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1408 + jhi] = s22[0]
+                for j in range(jlo, nblk):
                     ib[1472 + j] = s23[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1472 + 0] = s23[nz - 1]
+                for j in range(jhi):
                     ib[1536 + j] = s24[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1536 + jhi] = s24[0]
+                for j in range(jlo, nblk):
                     ib[1600 + j] = s25[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1600 + 0] = s25[nz - 1]
+                for j in range(jhi):
                     ib[1664 + j] = s26[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1664 + jhi] = s26[0]
                 if has_force:
                     for j in range(nblk):
                         gb[j] = g0[z0 + j]
@@ -3328,18 +3485,12 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                 for j in range(nblk):
                     d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
-                    continue
-                node_d3q27_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d3q27_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -3735,62 +3886,100 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(1, nz - 1, BLOCK):
-                nblk = min(BLOCK, nz - 1 - z0)
+            for z0 in range(0, nz, BLOCK):
+                nblk = min(BLOCK, nz - z0)
+                jlo = 1 if z0 == 0 else 0
+                jhi = nblk - 1 if z0 + nblk == nz else nblk
                 for j in range(nblk):
                     ib[j] = s0[z0 + j]
                 for j in range(nblk):
                     ib[64 + j] = s1[z0 + j]
                 for j in range(nblk):
                     ib[128 + j] = s2[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[192 + j] = s3[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[192 + 0] = s3[nz - 1]
+                for j in range(jhi):
                     ib[256 + j] = s4[z0 + j + 1]
+                if jhi < nblk:
+                    ib[256 + jhi] = s4[0]
                 for j in range(nblk):
                     ib[320 + j] = s5[z0 + j]
                 for j in range(nblk):
                     ib[384 + j] = s6[z0 + j]
                 for j in range(nblk):
                     ib[448 + j] = s7[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[512 + j] = s8[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[512 + 0] = s8[nz - 1]
+                for j in range(jhi):
                     ib[576 + j] = s9[z0 + j + 1]
+                if jhi < nblk:
+                    ib[576 + jhi] = s9[0]
                 for j in range(nblk):
                     ib[640 + j] = s10[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[704 + j] = s11[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[704 + 0] = s11[nz - 1]
+                for j in range(jhi):
                     ib[768 + j] = s12[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[768 + jhi] = s12[0]
+                for j in range(jlo, nblk):
                     ib[832 + j] = s13[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[832 + 0] = s13[nz - 1]
+                for j in range(jhi):
                     ib[896 + j] = s14[z0 + j + 1]
+                if jhi < nblk:
+                    ib[896 + jhi] = s14[0]
                 for j in range(nblk):
                     ib[960 + j] = s15[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1024 + j] = s16[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1024 + 0] = s16[nz - 1]
+                for j in range(jhi):
                     ib[1088 + j] = s17[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1088 + jhi] = s17[0]
                 for j in range(nblk):
                     ib[1152 + j] = s18[z0 + j]
-                for j in range(nblk):
+                for j in range(jlo, nblk):
                     ib[1216 + j] = s19[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1216 + 0] = s19[nz - 1]
+                for j in range(jhi):
                     ib[1280 + j] = s20[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1280 + jhi] = s20[0]
+                for j in range(jlo, nblk):
                     ib[1344 + j] = s21[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1344 + 0] = s21[nz - 1]
+                for j in range(jhi):
                     ib[1408 + j] = s22[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1408 + jhi] = s22[0]
+                for j in range(jlo, nblk):
                     ib[1472 + j] = s23[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1472 + 0] = s23[nz - 1]
+                for j in range(jhi):
                     ib[1536 + j] = s24[z0 + j + 1]
-                for j in range(nblk):
+                if jhi < nblk:
+                    ib[1536 + jhi] = s24[0]
+                for j in range(jlo, nblk):
                     ib[1600 + j] = s25[z0 + j - 1]
-                for j in range(nblk):
+                if jlo == 1:
+                    ib[1600 + 0] = s25[nz - 1]
+                for j in range(jhi):
                     ib[1664 + j] = s26[z0 + j + 1]
+                if jhi < nblk:
+                    ib[1664 + jhi] = s26[0]
                 if has_force:
                     for j in range(nblk):
                         gb[j] = g0[z0 + j]
@@ -3910,18 +4099,12 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                 for j in range(nblk):
                     d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
-            nscan = nz if special else (2 if nz > 1 else 1)
-            for e in range(nscan):
-                if special:
-                    z = e
-                    t = ntype[b, x, y, z]
-                else:
-                    z = 0 if e == 0 else nz - 1
-                    t = FLUID
-                if t == FLUID and 0 < z < nz - 1:
-                    continue
-                node_d3q27_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y, fu_z,
-                           face_rho, force, has_force, ci, cf, w, opp, prm, k, px, py, pz)
+            if special:
+                for z in range(nz):
+                    if ntype[b, x, y, z] != FLUID:
+                        node_d3q27_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
+                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
+                                   k, px, py, pz)
 
 
 STEP_KERNELS = {

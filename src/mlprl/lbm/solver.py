@@ -420,12 +420,78 @@ class LBM:
         kc.update_solid_region(self._f, self._ntype, self._usolid, np.ascontiguousarray(m3), u3,
                                starts[0], starts[1], starts[2], self._face_kind, self._c3,
                                self._cf, self._w, self._prm)
-        kc.refresh_flags(self._ntype, self._rowflag, starts[0] - 1, starts[0] + sizes[0] + 1,
-                         starts[1] - 1, starts[1] + sizes[1] + 1, starts[2] - 1,
-                         starts[2] + sizes[2] + 1, self._face_kind, self._c3)
+        self._refresh_flags_box(starts, sizes)
         if self._backend is not None:
             self._backend.upload_f(self._f)
             self._backend.flags_changed()
+
+    def _refresh_flags_box(self, starts, sizes) -> None:
+        """Refresh node and row flags over a region (3-D view) plus its one-node halo.
+
+        In 2-D the view's middle axis is the periodic axis of size one: its halo wraps onto the
+        same nodes, so it is not iterated again (same flags, a third of the work).
+        """
+        if self.lattice.d == 2:
+            y0, y1 = 0, 1
+        else:
+            y0, y1 = starts[1] - 1, starts[1] + sizes[1] + 1
+        kc.refresh_flags(self._ntype, self._rowflag, starts[0] - 1, starts[0] + sizes[0] + 1,
+                         y0, y1, starts[2] - 1, starts[2] + sizes[2] + 1, self._face_kind,
+                         self._c3)
+
+    def _set_solid_region_fast(self, mask3, wall_u3, starts, flags_box=None) -> None:
+        """Fast path of :meth:`set_solid` (refill ``"equilibrium"``) for per-step body updates.
+
+        Meant for a caller that moves a body every LBM step and keeps its own buffers: no
+        validation and no copies. The caller guarantees:
+
+        - ``mask3``: bool, shape ``(B, rx, ry, rz)`` in the internal 3-D view (a 2-D region
+          ``(rx, rz)`` is ``(B, rx, 1, rz)``), any strides (e.g. a slice of a full-grid mask);
+        - ``wall_u3``: ``self.dtype``, shape ``(B, 3, rx, ry, rz)`` (2-D: components 0 and 2
+          hold x and y, component 1 zero), every speed <= ``MAX_SPEED_LU``;
+        - ``starts``: the region's origin ``(ox, oy, oz)`` in the 3-D view, region inside the grid;
+        - ``flags_box``: None (refresh the flags over the region and its halo, as ``set_solid``)
+          or ``(starts, sizes)`` of a box containing every node whose solid state changes
+          (sizes[0] == 0: none; flags then untouched). Flags depend only on which nodes are
+          solid, so refreshing that box plus its halo gives the same flags.
+
+        Same kernels, in the same order, as :meth:`set_solid` (bit-identical result).
+        """
+        if self._flags_dirty:
+            self._refresh_all_flags()
+        if self._backend is not None:
+            self._backend.download_f(self._f)
+        ox, oy, oz = starts
+        kc.update_solid_region(self._f, self._ntype, self._usolid, mask3, wall_u3, ox, oy, oz,
+                               self._face_kind, self._c3, self._cf, self._w, self._prm)
+        if flags_box is None:
+            self._refresh_flags_box(starts, mask3.shape[1:])
+        elif flags_box[1][0] > 0:
+            self._refresh_flags_box(*flags_box)
+        if self._backend is not None:
+            self._backend.upload_f(self._f)
+            self._backend.flags_changed()
+
+    def _momentum_exchange_region_fast(self, body3, starts, center3, force_out, moment_out):
+        """Fast path of :meth:`momentum_exchange` for per-step body updates (no validation).
+
+        ``body3``: bool ``(B, rx, ry, rz)`` in the 3-D view at ``starts`` (any strides);
+        ``center3``: float64 ``(3,)`` in 3-D view coordinates (2-D: ``(cx, 0, cy)``);
+        ``force_out`` float64 ``(B, 3)`` and ``moment_out`` float64 ``(B, 3, 3)``: overwritten
+        with the force and the moment tensor ``M[a, b] = Σ r_a F_b`` (2-D torque:
+        ``M[:, 0, 2] - M[:, 2, 0]``). Same kernel as :meth:`momentum_exchange`.
+        """
+        if self._backend is not None:
+            sizes = body3.shape[1:]
+            fprev = self._backend.previous_region(starts, sizes) if self._has_prev else None
+            self._backend.download_f(self._f)
+        if self._has_prev and self._backend is None:
+            fprev = self._g
+        elif not self._has_prev:
+            fprev = self._f
+        kc.momentum_exchange(fprev, self._ntype, self._usolid, body3, starts[0], starts[1],
+                             starts[2], center3, self._face_kind, self._c3, self._cf, self._w,
+                             self._opp, float(self._prm[P_K6]), force_out, moment_out)
 
     def _region_vec(self, u, user_sizes, sizes, name):
         d = self.lattice.d

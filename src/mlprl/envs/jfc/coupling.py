@@ -24,12 +24,16 @@ moving belt, and orifice edge nodes flipping to wall tripled the fluid torque at
 Per LBM step n (time step dt of the level; lattice units inside the solver):
 
 1. Rasterise the box at its angle θ_n over its bounding rectangle at the previous and the new
-   angle (:meth:`geometry.BodyGeometryLU.step_region`): solid mask, moving-wall velocity
+   angle (:func:`geometry.rasterise_step`, one compiled call): solid mask, moving-wall velocity
    ``ω_n × r`` at the solid nodes, nozzle mask.
 2. ``set_solid(mask, wall_velocity, region)``: moving-wall bounce-back on every boundary link,
-   refill of nodes the box uncovers (core rule).
+   refill of nodes the box uncovers (core rule). Done through the solver's copy-free fast path
+   ``_set_solid_region_fast`` on region slices of body buffers kept in the solver's 3-D layout
+   (same kernels, bit-identical); the validated ``set_solid`` only when ``|ω| r`` could exceed
+   the solver's speed limit (it then raises ValueError).
 3. ``step()``; the fluid torque on the box from ``momentum_exchange(mask, pivot, region)``
-   (moving-body momentum exchange of the core, Wen et al. 2014), converted to N·m/m.
+   (moving-body momentum exchange of the core, Wen et al. 2014; fast path
+   ``_momentum_exchange_region_fast`` with preallocated outputs), converted to N·m/m.
 4. Jet (while v > 0): drive the nozzle nodes (:func:`drive_nozzle`, over the region only); its
    reaction torque as above.
 5. ``I ω_{n+1} = I ω_n + dt (τ_fluid + τ_jet)``, ``θ_{n+1} = θ_n + dt ω_{n+1}``
@@ -51,10 +55,11 @@ import numba
 import numpy as np
 
 from mlprl.bodies.box import PinnedBox
-from mlprl.envs.jfc.geometry import body_geometry_lu, rasterise_body
+from mlprl.envs.jfc.geometry import body_geometry_lu, rasterise_body, rasterise_step
 from mlprl.envs.jfc.ladders import LevelSpec
 from mlprl.envs.jfc.params import JetFlowParams
 from mlprl.errors import SimulationDiverged
+from mlprl.lbm.solver import MAX_SPEED_LU
 
 FACES_2D = ("x0", "x1", "y0", "y1")
 
@@ -171,7 +176,21 @@ class JetBoxCoupling:
         self._w = np.ascontiguousarray(lattice.w, dtype=np.float64)
         self._host_source = device in ("cpu", "numpy")
         self.solid = np.zeros(shape, dtype=bool)
-        self.wall_velocity = np.zeros((2, *shape), dtype=dtype)
+        # body buffers in the solver's internal 3-D view (x, 1, y) with a batch axis of one, so
+        # that per-step region slices go to the solver's fast path without copies; the user
+        # layouts ``solid`` (nx, ny) and ``wall_velocity`` (2, nx, ny) are views of them
+        nx, ny = shape
+        self._solid3 = self.solid.reshape(1, nx, 1, ny)
+        # solid nodes with a non-solid neighbour: the momentum exchange sums over fluid links
+        # only, so it gives the same sums (same order) on this mask as on the whole body
+        self._edge = np.zeros(shape, dtype=bool)
+        self._edge3 = self._edge.reshape(1, nx, 1, ny)
+        self._wall_u3 = np.zeros((1, 3, nx, 1, ny), dtype=self.sim.dtype)
+        self.wall_velocity = self._wall_u3[0, ::2, :, 0, :]
+        self._center3 = np.array([self.geometry.cx, 0.0, self.geometry.cy])
+        self._force_buf = np.zeros((1, 3))
+        self._moment_buf = np.zeros((1, 3, 3))
+        self._wall_reach_lu = math.hypot(self.geometry.half_length, self.geometry.half_height)
         self.nozzle = np.zeros(shape, dtype=bool)
         self._nozzle_count = 0
         self._mask_angle = 0.0
@@ -295,25 +314,45 @@ class JetBoxCoupling:
         if not self._host_source:
             self._rasterise()
             self._impose_cuda_jet(jet_on)
+        solid3, edge3, wall_u3 = self._solid3, self._edge3, self._wall_u3
+        center3 = self._center3
+        force_buf, moment_buf = self._force_buf, self._moment_buf
         for _ in range(self.spec.lbm_steps_per_control_step):
             # the step region covers the previous mask (cleared) and the new one (written)
-            r = g.step_region(self.spec.grid, self._mask_angle, box.angle_rad)
-            region = r.slices
-            self._rasterise(r)
-            sim.set_solid(self.solid, self.wall_velocity, region=region)
+            omega_lu = box.angular_velocity_rad_s * dt
+            i0, i1, j0, j1, _, n_noz, ci0, ci1, cj0, cj1 = rasterise_step(
+                self.solid, self.wall_velocity, self.nozzle, self._edge, g.cx, g.cy,
+                self._mask_angle,
+                box.angle_rad, omega_lu, g.half_length, g.half_height, g.nozzle_depth,
+                g.nozzle_half_width,
+            )
+            self._mask_angle = box.angle_rad
+            self._nozzle_count = int(n_noz)
+            mask3 = solid3[:, i0:i1, :, j0:j1]
+            starts = (i0, 0, j0)
+            if abs(omega_lu) * self._wall_reach_lu <= MAX_SPEED_LU:
+                # flags: only around the nodes whose solid state changed (on cuda the mask was
+                # re-rasterised before the loop without the solver, so the whole region)
+                changed = ((ci0, 0, cj0), (ci1 - ci0, 1, cj1 - cj0)) if self._host_source else None
+                sim._set_solid_region_fast(mask3, wall_u3[:, :, i0:i1, :, j0:j1], starts, changed)
+            else:  # the validated path (raises ValueError when the wall is too fast)
+                sim.set_solid(self.solid, self.wall_velocity, region=(slice(i0, i1), slice(j0, j1)))
             try:
                 sim.step(1)
             except SimulationDiverged:
                 diverged = True
                 break
             steps += 1
-            _, torque_lu = sim.momentum_exchange(self.solid, self.pivot_lu, region=region)
+            sim._momentum_exchange_region_fast(
+                edge3[:, i0:i1, :, j0:j1], starts, center3, force_buf, moment_buf
+            )
+            torque_lu = moment_buf[0, 0, 2] - moment_buf[0, 2, 0]
             tau_fluid = units.torque_to_pu(float(torque_lu))
             tau_jet = 0.0
             if jet_on and self._host_source:
                 jet_ux, jet_uy = self._jet_velocity_lu()
                 _, _, moment_lu = drive_nozzle(
-                    sim.f, self.nozzle, r.i0, r.i1, r.j0, r.j1, g.cx, g.cy, c_lu, w_lu,
+                    sim.f, self.nozzle, i0, i1, j0, j1, g.cx, g.cy, c_lu, w_lu,
                     1.0, jet_ux, jet_uy, box.angular_velocity_rad_s * dt,
                 )
                 tau_jet = -units.torque_to_pu(moment_lu)

@@ -21,7 +21,8 @@ Regions. :meth:`BodyGeometryLU.region` is the fixed node rectangle containing th
 box and nozzle at every angle (plus a two-cell margin). Each LBM step works on a tighter one,
 :meth:`BodyGeometryLU.step_region`: the bounding rectangle of the body at the previous and the new
 angle (plus the margin), so that one kernel pass over it both clears the previous mask and writes
-the new one. The cost per step is O(body), independent of the grid.
+the new one. The cost per step is O(body), independent of the grid. :func:`rasterise_step` does
+both (step region and rasterisation) in one compiled call, the per-LBM-step fast path.
 """
 
 from __future__ import annotations
@@ -92,23 +93,52 @@ class BodyGeometryLU:
         self, shape: tuple[int, int], angle_old: float, angle_new: float
     ) -> BodyRegion:
         """Bounding node rectangle of box and nozzle at both angles, plus the margin (clipped)."""
-        a, b = self.half_length, self.half_height
-        tip, hw = a + self.nozzle_depth, self.nozzle_half_width
-        corners = ((a, b), (a, -b), (-a, b), (-a, -b), (tip, hw), (tip, -hw))
-        xs, ys = [], []
-        for angle in (angle_old, angle_new):
-            c, s = math.cos(angle), math.sin(angle)
-            for xi, eta in corners:
-                xs.append(xi * c - eta * s)
-                ys.append(xi * s + eta * c)
-        m = REGION_MARGIN_CELLS
         nx, ny = shape
-        return BodyRegion(
-            max(1, math.floor(self.cx + min(xs)) - m),
-            min(nx - 1, math.ceil(self.cx + max(xs)) + m + 1),
-            max(1, math.floor(self.cy + min(ys)) - m),
-            min(ny - 1, math.ceil(self.cy + max(ys)) + m + 1),
+        i0, i1, j0, j1 = step_bounds(
+            nx, ny, self.cx, self.cy, angle_old, angle_new, self.half_length, self.half_height,
+            self.nozzle_depth, self.nozzle_half_width, REGION_MARGIN_CELLS,
         )
+        return BodyRegion(int(i0), int(i1), int(j0), int(j1))
+
+
+@numba.njit(cache=True)
+def step_bounds(
+    nx, ny, cx, cy, angle_old, angle_new, half_length, half_height, nozzle_depth,
+    nozzle_half_width, margin,
+):
+    """``(i0, i1, j0, j1)`` of :meth:`BodyGeometryLU.step_region` (the box's four corners and
+    the nozzle's two outer corners at both angles, plus ``margin`` cells, clipped to one node
+    inside the grid)."""
+    a = half_length
+    b = half_height
+    tip = a + nozzle_depth
+    hw = nozzle_half_width
+    xmin = math.inf
+    xmax = -math.inf
+    ymin = math.inf
+    ymax = -math.inf
+    for k in range(2):
+        angle = angle_old if k == 0 else angle_new
+        c = math.cos(angle)
+        s = math.sin(angle)
+        for m in range(6):
+            if m < 4:
+                xi = a if m < 2 else -a
+                eta = b if m % 2 == 0 else -b
+            else:
+                xi = tip
+                eta = hw if m == 4 else -hw
+            x = xi * c - eta * s
+            y = xi * s + eta * c
+            xmin = min(xmin, x)
+            xmax = max(xmax, x)
+            ymin = min(ymin, y)
+            ymax = max(ymax, y)
+    i0 = max(1, int(math.floor(cx + xmin)) - margin)
+    i1 = min(nx - 1, int(math.ceil(cx + xmax)) + margin + 1)
+    j0 = max(1, int(math.floor(cy + ymin)) - margin)
+    j1 = min(ny - 1, int(math.ceil(cy + ymax)) + margin + 1)
+    return i0, i1, j0, j1
 
 
 def body_geometry_lu(
@@ -207,3 +237,66 @@ def rasterise_body_reference(
         & (np.abs(eta) <= geom.nozzle_half_width)
     )
     return solid, nozzle
+
+
+@numba.njit(cache=True)
+def rasterise_step(
+    solid,
+    wall_velocity,
+    nozzle,
+    edge,
+    cx,
+    cy,
+    angle_old,
+    angle_new,
+    omega_lu,
+    half_length,
+    half_height,
+    nozzle_depth,
+    nozzle_half_width,
+):
+    """One LBM step's body update in one call: the step region of ``angle_old`` -> ``angle_new``
+    (:func:`step_bounds`), :func:`rasterise_body` at ``angle_new`` over it, and over the region
+    the boundary mask ``edge`` (bool (nx, ny)): solid nodes with a non-solid node among their
+    eight neighbours (the only solid nodes that have fluid links).
+
+    Returns ``(i0, i1, j0, j1, n_solid, n_nozzle, ci0, ci1, cj0, cj1)``, the last four the
+    bounding box of the nodes whose solid state changed (``ci1 == ci0`` when none did).
+    """
+    nx, ny = solid.shape
+    i0, i1, j0, j1 = step_bounds(
+        nx, ny, cx, cy, angle_old, angle_new, half_length, half_height, nozzle_depth,
+        nozzle_half_width, REGION_MARGIN_CELLS,
+    )
+    ci0 = i1
+    ci1 = i0
+    cj0 = j1
+    cj1 = j0
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            edge[i, j] = solid[i, j]  # old mask, kept to find the changes
+    n_solid, n_nozzle = rasterise_body(
+        solid, wall_velocity, nozzle, i0, i1, j0, j1, cx, cy, angle_new, omega_lu, half_length,
+        half_height, nozzle_depth, nozzle_half_width,
+    )
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            if edge[i, j] != solid[i, j]:
+                ci0 = min(ci0, i)
+                ci1 = max(ci1, i + 1)
+                cj0 = min(cj0, j)
+                cj1 = max(cj1, j + 1)
+    # the region lies at least one node inside the grid (step_bounds), so no neighbour wraps
+    for i in range(i0, i1):
+        for j in range(j0, j1):
+            on_edge = False
+            if solid[i, j]:
+                for di in range(-1, 2):
+                    for dj in range(-1, 2):
+                        if not solid[i + di, j + dj]:
+                            on_edge = True
+            edge[i, j] = on_edge
+    if ci1 <= ci0:
+        ci0 = ci1 = i0
+        cj0 = cj1 = j0
+    return i0, i1, j0, j1, n_solid, n_nozzle, ci0, ci1, cj0, cj1
