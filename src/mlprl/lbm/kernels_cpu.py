@@ -5,12 +5,12 @@ Layout: populations ``f[b, i, x, y, z]`` (batch, population, 3-D view; 2-D grids
 collision (:mod:`mlprl.lbm.codegen` -> :mod:`mlprl.lbm.kernels_generated`); for every row
 ``(b, x, y)`` in parallel (``prange`` over chunks of rows) it
 
-1. pulls and collides the interior of the row, ``f_new[i, x, y, z] = C(f_old[i, x - c_i])``,
-   in one loop over ``z`` that LLVM vectorises (source rows wrap on periodic axes, are clamped
-   otherwise);
-2. redoes the row's two end nodes and, in rows holding a non-plain node, every NEAR node on the
-   scalar path: :func:`gather_node` or :func:`fix_node` (links whose source is solid or outside a
-   non-periodic face get the boundary rule of :mod:`mlprl.lbm.cell`), then the same cell function;
+1. pulls and collides the row, ``f_new[i, x, y, z] = C(f_old[i, x - c_i])``, in one loop over
+   ``z`` that LLVM vectorises (source rows wrap on periodic axes, are clamped otherwise; at the
+   row ends ``z`` wraps, which is exact for FLUID nodes);
+2. in rows holding a non-plain node, redoes every non-FLUID node on the scalar path:
+   :func:`gather_node` or :func:`fix_node` (links whose source is solid or outside a non-periodic
+   face get the boundary rule of :mod:`mlprl.lbm.cell`), then the same cell function;
 3. leaves solid nodes' populations unchanged (they are never read by fluid nodes).
 
 The same link rules are written, vectorised, in :mod:`mlprl.lbm.reference` (the test oracle) and,
