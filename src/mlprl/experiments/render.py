@@ -122,18 +122,10 @@ def write_png(frame: np.ndarray, path: str | Path) -> Path:
 
 def open_run(run_dir: str | Path, checkpoint: str | None = None) -> tuple[Any, Any]:
     """A :class:`TrainingRun` view of a folder and its method loaded from a checkpoint."""
-    from mlprl.experiments.config import load_config
-    from mlprl.experiments.runner import TrainingRun, apply_devices
-    from mlprl.rl.api import load_method
+    from mlprl.experiments.runner import open_run_checkpoint
 
-    run_dir = Path(run_dir)
-    if not (run_dir / "config.yaml").is_file():
-        raise ValueError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
-    config = load_config(run_dir / "config.yaml")
-    apply_devices(config)
-    run = TrainingRun(run_dir, config, quiet=True)
-    info = run.store.resolve(checkpoint)
-    return run, load_method(info.path / "method", run._factories())
+    run, _info, method = open_run_checkpoint(run_dir, checkpoint)
+    return run, method
 
 
 def render_run(

@@ -605,14 +605,9 @@ def write_final_eval(run: TrainingRun, level: int) -> Path:
     return out
 
 
-def evaluate_run_dir(
-    run_dir: str | Path,
-    checkpoint: str | None = None,
-    level: str | int = "finest",
-    suite: str | None = None,
-    variants: bool = True,
-) -> tuple[dict[str, Any], Path]:
-    """``mlprl eval``: load a checkpoint of a run, evaluate it, write ``eval/<ckpt>__L<k>__<suite>.json``."""
+def open_run_checkpoint(run_dir: str | Path, checkpoint: str | None = None) -> tuple[Any, Any, Any]:
+    """A read-only :class:`TrainingRun` view of a run folder, the checkpoint ``checkpoint``
+    resolves to (default: the latest) and the method loaded from it."""
     from mlprl.rl.api import load_method
 
     run_dir = Path(run_dir)
@@ -622,7 +617,20 @@ def evaluate_run_dir(
     apply_devices(config)
     run = TrainingRun(run_dir, config, quiet=True)
     info = run.store.resolve(checkpoint)
-    method = load_method(info.path / "method", run._factories())
+    return run, info, load_method(info.path / "method", run._factories())
+
+
+def evaluate_run_dir(
+    run_dir: str | Path,
+    checkpoint: str | None = None,
+    level: str | int = "finest",
+    suite: str | None = None,
+    variants: bool = True,
+) -> tuple[dict[str, Any], Path]:
+    """``mlprl eval``: load a checkpoint of a run, evaluate it, write ``eval/<ckpt>__L<k>__<suite>.json``."""
+    run_dir = Path(run_dir)
+    run, info, method = open_run_checkpoint(run_dir, checkpoint)
+    config = run.config
     idx = resolve_level(level, run.n_levels, "--level")
     try:
         result = evaluate_method(method, run, idx, suite, variants)
