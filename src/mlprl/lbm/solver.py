@@ -154,7 +154,6 @@ class LBM:
         ]
         self._face_rho = np.ones(6, dtype=dtype)
         self._force3 = None
-        self._force_user = None
         self._impose = None
         self._flags_dirty = True
         self.time_step = 0
@@ -562,34 +561,39 @@ class LBM:
     def force(self):
         """Body-force density ``(d, *shape)`` (or batch) in lattice units, Guo forcing; None = off.
 
-        Assign a new array to change it (the solver keeps its own copy).
+        Assign a new array to change it. The solver keeps the field in its internal buffer
+        (reused while the shape stays the same, so a per-step update allocates nothing); reading
+        the property returns a fresh copy in the user layout.
         """
-        return self._force_user
+        if self._force3 is None:
+            return None
+        f3 = self._force3[:, [0, 2]] if self.lattice.d == 2 else self._force3
+        return self._user(np.ascontiguousarray(f3), 1).copy()
 
     @force.setter
     def force(self, value) -> None:
         if value is None:
             self._force3 = None
-            self._force_user = None
         else:
             d = self.lattice.d
-            v = np.asarray(value, dtype=np.float64)
+            v = np.asarray(value)
             if v.shape == (d,):
                 v = np.broadcast_to(v.reshape((d,) + (1,) * d), (d,) + self.shape)
-            f3 = np.zeros((self._nb, 3) + self._view, dtype=self.dtype)
             if v.shape == (d,) + self.shape:
                 v = np.broadcast_to(v[None], (self._nb, d) + self.shape)
             elif not (self.batch is not None and v.shape == (self._nb, d) + self.shape):
                 raise ValueError(f"force must have shape ({d}, *{self.shape}), got {v.shape}")
             if not np.all(np.isfinite(v)):
                 raise ValueError("force must be finite")
+            f3 = self._force3
+            if f3 is None or f3.shape != (self._nb, 3) + self._view:
+                f3 = np.zeros((self._nb, 3) + self._view, dtype=self.dtype)
             if d == 2:
                 f3[:, 0] = v[:, 0].reshape((self._nb,) + self._view)
                 f3[:, 2] = v[:, 1].reshape((self._nb,) + self._view)
             else:
                 f3[:] = v
             self._force3 = f3
-            self._force_user = self._user(np.asarray(v, dtype=self.dtype), 1).copy()
         if self._backend is not None:
             self._backend.force_changed()
 
@@ -753,10 +757,6 @@ class LBM:
             a[:] = b
         self._face_rho[:] = state["face_rho"]
         self._force3 = None if state["force"] is None else state["force"].astype(self.dtype)
-        self._force_user = None
-        if self._force3 is not None:
-            f3 = self._force3[:, [0, 2]] if self.lattice.d == 2 else self._force3
-            self._force_user = self._user(np.ascontiguousarray(f3), 1).copy()
         self._impose = None if state["impose"] is None else tuple(a.copy() for a in state["impose"])
         self.time_step = int(state["time_step"])
         self.node_updates = int(state["node_updates"])
