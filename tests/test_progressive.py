@@ -141,6 +141,31 @@ def test_frozen_parameters_unchanged_bit_for_bit(full_run) -> None:
     assert group(changed[4]) == {"residuals.1"} | sac_parts
 
 
+def test_residual_stage_critic_warmup_freezes_residual_and_alpha() -> None:
+    """Critic burn-in (``residual_critic_warmup``): over the first share of a residual stage only
+    the critics (and their targets) change, the residual module and alpha stay bit-for-bit
+    equal; after it, the residual module trains too. 2 levels, residual stage of 40 steps with
+    share 0.5: the warm-up covers its first 20 steps (updates at stage steps 1..19)."""
+    method, _ = _method(level_steps=(60, 40), filter_steps=30, ladder=(6, 8),
+                        residual_critic_warmup=0.5)
+    snaps = {}
+
+    def cb(ev):
+        if ev.type == "stage_start" and ev.stage == 2:
+            snaps["start"] = _snapshot(method)
+        if ev.type == "step" and ev.stage == 2 and method.stage_step == 19:
+            snaps["warm"] = _snapshot(method)
+        if ev.type == "stage_end" and ev.stage == 2:
+            snaps["end"] = _snapshot(method)
+
+    method.train(cb)
+    warm = {k.split(".")[0] if not k.startswith("policy.") else ".".join(k.split(".")[1:3])
+            for k in _changed(snaps["start"], snaps["warm"])}
+    assert warm == {"critic", "target"}
+    assert any(k.startswith("policy.residuals.0") for k in _changed(snaps["warm"], snaps["end"]))
+    assert "log_alpha" in _changed(snaps["warm"], snaps["end"])
+
+
 def test_buffer_kept_within_a_resolution_and_cleared_on_a_change(full_run) -> None:
     """At the start of a filter stage (new level) the buffer is empty; at the start of the
     following residual stage (same level) it holds exactly the filter stage's transitions."""
@@ -300,6 +325,8 @@ def test_invalid_inputs_raise_value_error() -> None:
         make_method(
             "progressive", facs, _config(wall_budget_s=10.0, stage_wall_fractions=(0.5, 0.5))
         )
+    with pytest.raises(ValueError, match="residual_critic_warmup"):
+        _config(residual_critic_warmup=1.0)
     with pytest.raises(ValueError, match="loss_weight"):
         from mlprl.rl.api import FilterConfig
 

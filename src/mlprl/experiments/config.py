@@ -267,6 +267,8 @@ class ProgressiveSettings(_Section):
 
     residual_init_log_std: float = Field(-5.0, ge=-20.0, le=2.0)
     """Initial pre-squash log std of a new residual module (its mean starts at exactly 0)."""
+    residual_critic_warmup: float = Field(0.25, ge=0.0, lt=1.0)
+    """Share of each residual stage (steps, or wall time under wall budgets) in which only the critics train before the residual module and alpha do (critic burn-in)."""
     critic_input: Literal["filtered", "raw"] = "filtered"
     """What the critic sees: the fully filtered state (the paper) or the raw window."""
     plateau: PlateauSettings = Field(default_factory=PlateauSettings)

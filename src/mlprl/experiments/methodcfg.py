@@ -74,6 +74,7 @@ def _base_config(cfg: ExperimentConfig, n_levels: int):
         wall_budget_s=cfg.schedule.wall_budget_s,
         filter=filt,
         residual_init_log_std=cfg.progressive.residual_init_log_std,
+        residual_critic_warmup=cfg.progressive.residual_critic_warmup,
         critic_input=cfg.progressive.critic_input,
         plateau=plateau,
         pid=pid,

@@ -205,6 +205,13 @@ class MethodConfig:
     """Initial pre-squash log std of a new residual module (its mean starts at exactly 0); its
     variance adds to the others', so a small value leaves the policy practically unchanged while
     keeping the variance trainable. Allowed: within sac.log_std_bounds."""
+    residual_critic_warmup: float = 0.25
+    """Share of each residual stage (of its step budget, or of its wall budget when it has one)
+    during which only the critics train, on the new level's transitions, while the residual
+    module and alpha stay frozen: critic burn-in as in residual policy learning (Silver et al.
+    2018). At a resolution change the critic has only seen coarse-level data (it is frozen in the
+    filter stage), and a residual actor updated at once follows its errors away from the good
+    coarse policy. 0 = the residual module trains from the first update. Allowed: [0, 1)."""
     critic_input: Literal["filtered", "raw"] = "filtered"
     """What the critic's state input is: the fully filtered state s^1 = F(...F(s^p)) + s^i (the
     paper) or the raw window + s^i. See docs/method.md."""
@@ -251,6 +258,12 @@ class MethodConfig:
                 fr,
             )
             object.__setattr__(self, "stage_wall_fractions", tuple(float(f) for f in fr))
+        _check(
+            0.0 <= self.residual_critic_warmup < 1.0,
+            "MethodConfig.residual_critic_warmup",
+            "[0, 1)",
+            self.residual_critic_warmup,
+        )
         lo, hi = self.sac.log_std_bounds
         _check(
             lo <= self.residual_init_log_std <= hi,

@@ -22,7 +22,8 @@ of environment steps at one ladder level, with one SAC learner and one replay bu
 2. for each finer level L: ``filter`` — only the new filter F(. | delta_{L-1}) trains, with
    J_A = J_pi + omega_F J_F, J_pi through the frozen policy modules and frozen critic, alpha
    frozen; then ``residual`` — the new residual module and the critic (and alpha) train, every
-   filter and earlier module frozen.
+   filter and earlier module frozen; during the first ``residual_critic_warmup`` share of the
+   stage only the critic trains (critic burn-in on the new level's data, see docs/method.md).
 
 What the critic sees (``MethodConfig.critic_input``): by default, as in the paper, the fully
 filtered state ``s^1 = F_0(...F_{L-1}(s^p)) + s^i``. At level 0 this is the raw coarse window,
@@ -553,7 +554,19 @@ class ProgressiveSAC(StagedSACTrainer):
         if [id(p) for p in params] != [id(p) for p in self.learner.actor_params]:
             self.learner.set_actor_params(params)
 
+    def _in_critic_warmup(self, plan: StagePlan) -> bool:
+        """True while a residual stage is in its critic-only share (``residual_critic_warmup``)."""
+        share = self.config.residual_critic_warmup
+        if plan.kind != "residual" or share <= 0.0:
+            return False
+        # over as soon as either share is spent (as a stage ends on whichever budget is first)
+        if plan.wall_s is not None and self.stage_timeline[-1]["wall_s"] >= share * plan.wall_s:
+            return False
+        return self.stage_step < share * plan.steps
+
     def _update_kwargs(self, plan: StagePlan) -> dict[str, Any]:
+        if self._in_critic_warmup(plan):
+            return {"train_actor": False, "train_alpha": False}
         if plan.kind != "filter":
             return {}
         f = self.config.filter
