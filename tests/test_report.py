@@ -80,5 +80,13 @@ def test_report_aggregates_seeds(tmp_path: Path) -> None:
     assert "| progressive | L1 | 5 | 3 | 1 | 75% | 600.00 | 8.000e+02 |" in text
     summary = read_json(tmp_path / "rep" / "summary.json")
     assert summary["table_ii"][0]["avg_reward_per_step"] == [1.0, 2.0, 3.0]
+    # time to reach SAC's final periodic return (-1 at 50 s): every progressive seed's first
+    # evaluation (reward - 1 = 0, 1, 2 at wall 5, 10, 15 s) already reaches it
+    assert "R* = -1.000 average reward per step, reached after 50.0 s" in text
+    rows = {r["run"]: r for r in summary["time_to_reference"]}
+    prog = sorted((r for r in rows.values() if r["group"] == "progressive"), key=lambda r: r["wall_s"])
+    assert [(r["step"], r["wall_s"]) for r in prog] == [(5, 5.0), (5, 10.0), (5, 15.0)]
+    assert [round(r["saving"], 6) for r in prog] == [0.9, 0.8, 0.7]
+    assert "| 5 | 5.0 | 2.000e+02 | 90.0% | 1.000 |" in text
     for fig in ("fig3_tasks.png", "fig4_curves.png", "cost_split.png"):
         assert (tmp_path / "rep" / fig).stat().st_size > 1000

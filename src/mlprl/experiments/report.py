@@ -221,11 +221,63 @@ def curve_data(rec: RunRecord) -> dict[str, Any]:
             switches.append((r["wall_s"], r["lattice_updates"], text))
     return {
         "label": rec.label,
+        "steps": [r["step"] for r in ev],
         "wall_s": [r["wall_s"] for r in ev],
         "lattice_updates": [r["lattice_updates"] for r in ev],
         "reward": [r["value"] for r in ev],
         "switches": switches,
     }
+
+
+def time_to_reference(
+    groups: dict[str, list[RunRecord]], reference: str = "sac"
+) -> tuple[list[str], list[dict[str, Any]]]:
+    """Training time each run needs to reach the reference method's final return.
+
+    The reference return R* is the mean over the reference group's runs of their last periodic
+    evaluation (``eval/avg_reward_per_step`` in ``metrics.csv``: the ``train.eval_tasks`` subset
+    at the level of ``train.eval_level``). For every run, the first periodic evaluation with a
+    value >= R* gives its training wall time and lattice updates; the saving is
+    ``1 - t / t_ref`` with ``t_ref`` the reference group's mean wall time at its last evaluation
+    (the paper's training-time saving). Empty when there is no reference group or no curve.
+    """
+    ref = groups.get(reference)
+    if not ref:
+        return [], []
+    ref_curves = [curve_data(r) for r in ref]
+    ref_curves = [c for c in ref_curves if c["reward"]]
+    if not ref_curves:
+        return [], []
+    target = float(np.mean([c["reward"][-1] for c in ref_curves]))
+    t_ref = float(np.mean([c["wall_s"][-1] for c in ref_curves]))
+    lat_ref = float(np.mean([c["lattice_updates"][-1] for c in ref_curves]))
+    lines = [
+        f"Reference: {reference}'s final periodic evaluation, R* = {target:.3f} average reward per "
+        f"step, reached after {t_ref:.1f} s of training and {lat_ref:.3e} lattice updates.",
+        "",
+        "| Method | Run | Reaches R* at step | Training wall time (s) | Lattice updates | Time saving vs "
+        f"{reference} | Best periodic return |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    rows = []
+    for label, recs in groups.items():
+        for rec in recs:
+            c = curve_data(rec)
+            hit = next((i for i, v in enumerate(c["reward"]) if v >= target), None)
+            best = max(c["reward"]) if c["reward"] else float("nan")
+            row = {"group": label, "run": rec.path.name, "target": target, "reference_wall_s": t_ref,
+                   "best": best, "step": None, "wall_s": None, "lattice_updates": None, "saving": None}
+            if hit is not None:
+                row.update(step=c["steps"][hit], wall_s=c["wall_s"][hit],
+                           lattice_updates=c["lattice_updates"][hit],
+                           saving=1.0 - c["wall_s"][hit] / t_ref if t_ref > 0 else None)
+                saving = "-" if row["saving"] is None else f"{100 * row['saving']:.1f}%"
+                lines.append(f"| {label} | {rec.path.name} | {row['step']} | {row['wall_s']:.1f} | "
+                             f"{row['lattice_updates']:.3e} | {saving} | {best:.3f} |")
+            else:
+                lines.append(f"| {label} | {rec.path.name} | not reached | - | - | - | {best:.3f} |")
+            rows.append(row)
+    return lines, rows
 
 
 def _task_groups(groups: dict[str, list[RunRecord]]) -> tuple[list[str], dict[str, dict[str, np.ndarray]]]:
@@ -263,6 +315,7 @@ def write_report(
     t2, t2_rows = table_ii(groups)
     t3, t3_rows = table_iii(groups)
     ct, ct_rows = cost_table(groups)
+    tr, tr_rows = time_to_reference(groups)
     tasks, task_data = _task_groups(groups)
     figures = {}
     if tasks and task_data:
@@ -310,6 +363,8 @@ def write_report(
     ]
     if t3:
         lines += ["## Table III: ablation of the progressive method (evaluated at the finest level)", "", *t3]
+    if tr:
+        lines += ["## Training time to reach plain SAC's final return", "", *tr, ""]
     lines += [
         "## Cost split per level (training)",
         "",
@@ -347,7 +402,8 @@ def write_report(
     atomic_write_text(report, "\n".join(lines) + "\n")
     atomic_write_json(
         out / "summary.json",
-        {"table_ii": t2_rows, "table_iii": t3_rows, "cost_split": ct_rows, "machines": machines,
+        {"table_ii": t2_rows, "table_iii": t3_rows, "cost_split": ct_rows,
+         "time_to_reference": tr_rows, "machines": machines,
          "runs": [str(r.path) for r in records], "figures": figures},
     )
     return report
