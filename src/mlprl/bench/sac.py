@@ -135,9 +135,16 @@ def _cpu_model() -> str:
     return f"{platform.machine()} {platform.processor() or ''}".strip()
 
 
-def run_sac_bench(threads: int = 1, seconds: float = 5.0, rounds: int = 5) -> dict[str, Any]:
+def run_sac_bench(
+    threads: int = 1, seconds: float = 5.0, rounds: int | None = None
+) -> dict[str, Any]:
     """Time both implementations; ``seconds`` of timed updates each, split into ``rounds``
     alternating between the two (so that load from other processes hits both alike).
+
+    ``rounds`` defaults to one round per second of ``seconds`` (at least 5): on a shared
+    machine the load changes within seconds, and short alternating rounds with a median are
+    far less sensitive to it than a few long ones (runs of 5 rounds of 4 s gave ratios from
+    1.23 to 1.46 minutes apart).
 
     Returns a JSON-ready dict: ``mlprl_updates_per_s``, ``sb3_updates_per_s`` (medians over the
     rounds of wall-clock rates), ``ratio`` (mlprl / sb3), ``threads``, the same three per CPU
@@ -149,6 +156,8 @@ def run_sac_bench(threads: int = 1, seconds: float = 5.0, rounds: int = 5) -> di
         raise ValueError(f"threads must be >= 1, got {threads}")
     if not seconds > 0:
         raise ValueError(f"seconds must be > 0, got {seconds}")
+    if rounds is None:
+        rounds = max(5, round(seconds))
     if rounds < 1:
         raise ValueError(f"rounds must be >= 1, got {rounds}")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")

@@ -166,7 +166,7 @@ class ReplayBuffer:
             )
 
         def take(arr: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(arr[idx]).to(device)
+            return torch.from_numpy(arr.take(idx, axis=0)).to(device)
 
         return Batch(
             take(self.obs),

@@ -19,10 +19,17 @@ evaluated in the overflow-free form ``log(1 - tanh(u)^2) = 2 (log 2 - u - softpl
 
 Twin critic (:class:`TwinQ`): the ``n`` critics' weights are stacked into one tensor per layer,
 ``W_l`` of shape (n, in, out), and evaluated together with batched matrix products
-(``torch.baddbmm``) in one autograd node with a hand-written backward (:class:`_StackedMLP`).
+(:func:`stacked_mlp_forward`) with a hand-written backward (:func:`stacked_mlp_backward`), either
+as one autograd node (:class:`_StackedMLP`, ``forward``) or called directly without autograd
+(``forward_saved`` then ``param_grads`` or ``input_grads``: what the SAC update does).
 Mathematically this is ``n`` independent MLPs (no parameter is shared), initialised like
 ``torch.nn.Linear`` (uniform +-1/sqrt(fan_in) for weights and biases); tests check values and
 gradients against separate ``nn.Linear`` critics.
+
+Speed (docs/performance-sac.md): the actor's trunk and heads are one autograd node
+(:class:`_ReLUMLP`, the modules' own ``nn.Linear`` parameters) and the squashed sample another
+(:class:`_SquashedSample`); both have hand-written backwards and compute the same functions as
+the module-by-module and formula-by-formula graphs.
 """
 
 from __future__ import annotations
@@ -37,6 +44,15 @@ from torch import nn
 
 LOG_2 = math.log(2.0)
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+_THRESHOLD_BACKWARD = torch.ops.aten.threshold_backward.grad_input
+
+
+def _bias_relu_(h: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``relu(h + bias)`` in place on ``h``: one fused pass on the CPU (``aten::_add_relu_``
+    has CPU kernels only), two in-place passes elsewhere; the same values either way."""
+    if h.device.type == "cpu":
+        return torch.ops.aten._add_relu_(h, bias)
+    return h.add_(bias).relu_()
 
 
 @runtime_checkable
@@ -95,11 +111,50 @@ def squashed_gaussian_sample(
 
     ``eps`` is drawn from ``generator`` (the global torch generator if None).
     """
-    std = torch.exp(log_std)
     eps = torch.randn(mean.shape, generator=generator, dtype=mean.dtype, device=mean.device)
-    u = mean + std * eps
+    if not torch.is_grad_enabled():
+        return _squash(mean, log_std, eps)[:2]
+    return _SquashedSample.apply(mean, log_std, eps)
+
+
+def _squash(
+    mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(tanh(u), log pi, std eps)`` with ``u = mean + std eps`` (no autograd graph)."""
+    std_eps = torch.exp(log_std).mul_(eps)
+    u = mean + std_eps
     log_prob = (-0.5 * eps.square() - log_std - LOG_SQRT_2PI).sum(-1) - tanh_log_det(u).sum(-1)
-    return torch.tanh(u), log_prob
+    return torch.tanh(u), log_prob, std_eps
+
+
+class _SquashedSample(torch.autograd.Function):
+    """``(mean, log_std, eps) -> (tanh(u), log pi)`` with ``u = mean + exp(log_std) eps``.
+
+    One autograd node instead of about fifteen. The values are computed with the formulas of
+    the module docstring; the backward uses ``d log pi / du = 2 tanh(u)`` (the derivative of
+    ``-log(1 - tanh(u)^2)``), ``d tanh(u) / du = 1 - tanh(u)^2``, ``du/d mean = 1``,
+    ``du/d log_std = std eps`` and ``d log pi / d log_std = -1`` for the Gaussian term
+    (``eps`` is the fixed noise of the reparameterisation). Tests check it against autograd.
+    """
+
+    @staticmethod
+    def forward(ctx, mean: torch.Tensor, log_std: torch.Tensor, eps: torch.Tensor):  # type: ignore[override]
+        action, log_prob, std_eps = _squash(mean, log_std, eps)
+        ctx.save_for_backward(action, std_eps)
+        return action, log_prob
+
+    @staticmethod
+    def backward(ctx, grad_action: torch.Tensor, grad_log_prob: torch.Tensor):  # type: ignore[override]
+        action, std_eps = ctx.saved_tensors
+        g_lp = grad_log_prob.unsqueeze(-1)
+        # tanh's own backward kernel, grad * (1 - tanh^2), as autograd would evaluate it.
+        grad_u = torch.ops.aten.tanh_backward(grad_action, action)
+        grad_u = grad_u.add_(action.mul(g_lp), alpha=2.0)
+        grad_mean = grad_u if ctx.needs_input_grad[0] else None
+        grad_log_std = None
+        if ctx.needs_input_grad[1]:
+            grad_log_std = (grad_u * std_eps).sub_(g_lp)
+        return grad_mean, grad_log_std, None
 
 
 class SquashedGaussianActor(nn.Module):
@@ -135,10 +190,25 @@ class SquashedGaussianActor(nn.Module):
         self.log_std_head = nn.Linear(hidden_sizes[-1], action_dim)
 
     def gaussian_params(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Pre-squash ``(mean, log_std)``, each (B, action_dim); log_std clamped to the bounds."""
-        h = self.trunk(obs)
-        log_std = self.log_std_head(h).clamp(*self.log_std_bounds)
-        return self.mean_head(h), log_std
+        """Pre-squash ``(mean, log_std)``, each (B, action_dim); log_std clamped to the bounds.
+
+        Evaluated as one :class:`_ReLUMLP` node (trunk layers, then both heads as one layer),
+        the same function as ``trunk`` followed by the two ``nn.Linear`` heads.
+        """
+        params: list[torch.Tensor] = []
+        for module in self.trunk:
+            if isinstance(module, nn.Linear):
+                params += [module.weight, module.bias]
+        params.append(torch.cat((self.mean_head.weight, self.log_std_head.weight)))
+        params.append(torch.cat((self.mean_head.bias, self.log_std_head.bias)))
+        flat = obs.reshape(-1, obs.shape[-1])
+        if torch.is_grad_enabled():
+            out = _ReLUMLP.apply(flat, *params)
+        else:
+            out = relu_mlp_forward(flat, params)[0]
+        out = out.reshape(*obs.shape[:-1], 2 * self.action_dim)
+        mean, log_std = out.split(self.action_dim, dim=-1)
+        return mean, log_std.clamp(*self.log_std_bounds)
 
     def sample(
         self, obs: torch.Tensor, generator: torch.Generator | None = None
@@ -207,11 +277,45 @@ class TwinQ(nn.Module):
         With ``param_grads=False`` the weights enter as constants: gradients still flow to
         ``obs`` and ``action`` (the actor loss), but no weight gradient is ever computed.
         """
-        x = torch.cat((obs, action), dim=-1)
+        weights, biases = self._layers()
+        if not torch.is_grad_enabled():  # e.g. the target critics: no autograd node needed
+            return stacked_mlp_forward(torch.cat((obs, action), dim=-1), weights, biases)[0]
         params: list[torch.Tensor] = []
-        for w, b in zip(self.weights, self.biases, strict=True):
+        for w, b in zip(weights, biases, strict=True):
             params += [w, b] if param_grads else [w.detach(), b.detach()]
-        return _StackedMLP.apply(x, *params)
+        return _StackedMLP.apply(obs, action, *params)
+
+    def _layers(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        # The ParameterLists' own dicts: indexing a ParameterList goes through __getitem__ per
+        # element, a measurable cost at three critic calls per update.
+        return list(self.weights._parameters.values()), list(self.biases._parameters.values())
+
+    @torch.no_grad()
+    def forward_saved(
+        self, obs: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """``Q_j(obs, action)`` (n_critics, B) without autograd, and the saved activations
+        for :meth:`param_grads` (for a critic step that needs no input gradient)."""
+        return stacked_mlp_forward(torch.cat((obs, action), dim=-1), *self._layers())
+
+    @torch.no_grad()
+    def input_grads(
+        self, saved: list[torch.Tensor], grad_q: torch.Tensor, obs: bool = False
+    ) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """Gradients of ``sum(grad_q * Q)`` with respect to the inputs of
+        :meth:`forward_saved`: ``(d obs or None unless obs=True, d action)``; no weight
+        gradient is computed. ``saved`` is used up (its buffers are reused)."""
+        d = self.obs_dim
+        cols = (0 if obs else d, d + self.action_dim)
+        dx = stacked_mlp_backward(saved, self._layers()[0], grad_q, False, cols, True)[0]
+        return (dx[:, :d] if obs else None), dx[:, cols[1] - cols[0] - self.action_dim :]
+
+    @torch.no_grad()
+    def param_grads(self, saved: list[torch.Tensor], grad_q: torch.Tensor) -> list[torch.Tensor]:
+        """Gradients of ``sum(grad_q * Q)`` with respect to :meth:`parameters` (same order:
+        weights, then biases), for the activations ``saved`` by :meth:`forward_saved`
+        (used up: its buffers are reused)."""
+        return stacked_mlp_backward(saved, self._layers()[0], grad_q, True, None, True)[1]
 
     @torch.no_grad()
     def load_from_mlps(self, critics: Sequence[nn.Sequential]) -> None:
@@ -243,33 +347,103 @@ class TwinQ(nn.Module):
         return critics
 
 
-class _StackedMLP(torch.autograd.Function):
-    """``n`` ReLU MLPs on one shared input with hand-written backward (see :class:`TwinQ`).
+def stacked_mlp_forward(
+    x: torch.Tensor, weights: Sequence[torch.Tensor], biases: Sequence[torch.Tensor]
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """``n`` stacked ReLU MLPs (see :class:`TwinQ`) on one shared input ``x`` (B, in).
 
-    Forward: ``h_0 = x`` (broadcast to every critic), ``h_l = relu(h_{l-1} W_l + b_l)`` for the
-    hidden layers and ``q = h_{L-1} W_L + b_L``. Backward, with ``g_L = dq``:
-    ``dW_l = h_{l-1}^T g_l``, ``db_l = sum_B g_l``, ``g_{l-1} = (g_l W_l^T) * [h_{l-1} > 0]``
-    and ``dx = sum_j g_{1,j} W_{1,j}^T``. Weight gradients are computed only for the weights
-    that require them, so the actor loss (weights passed detached) pays only for ``dx``.
-    Fewer autograd nodes and no intermediate copies make this faster than the
-    module-by-module graph; tests check it against ``torch.nn.Linear`` critics.
+    Returns ``q`` of shape (n, B) and the layer inputs ``[h_0, ..., h_{L-1}]`` that
+    :func:`stacked_mlp_backward` needs (``h_0`` is ``x`` broadcast to (n, B, in)). No autograd
+    graph is recorded by the operations themselves (callers run it under ``no_grad`` or inside
+    :class:`_StackedMLP`).
+    """
+    n = weights[0].shape[0]
+    h = x.unsqueeze(0).expand(n, -1, -1)
+    hidden: list[torch.Tensor] = [h]
+    last = len(weights) - 1
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        if i < last:
+            # bmm then one fused in-place bias + ReLU pass: baddbmm would first copy the
+            # broadcast bias into the output (an extra pass over fresh memory).
+            h = _bias_relu_(torch.bmm(h, w), b)
+            hidden.append(h)
+        else:
+            h = torch.baddbmm(b, h, w)
+    return h.squeeze(-1), hidden
+
+
+def stacked_mlp_backward(
+    hidden: Sequence[torch.Tensor],
+    weights: Sequence[torch.Tensor],
+    grad_q: torch.Tensor,
+    param_grads: bool = True,
+    x_cols: tuple[int, int] | None = None,
+    consume: bool = False,
+) -> tuple[torch.Tensor | None, list[torch.Tensor]]:
+    """Gradients of ``sum(grad_q * q)`` for :func:`stacked_mlp_forward`'s ``q``.
+
+    With ``g_L = grad_q``: ``dW_l = h_{l-1}^T g_l``, ``db_l = sum_B g_l``,
+    ``g_{l-1} = (g_l W_l^T) * [h_{l-1} > 0]`` and ``dx = sum_j g_{1,j} W_{1,j}^T``.
+
+    Args:
+        hidden, weights: the forward's saved layer inputs and the weights it used.
+        grad_q: (n, B).
+        param_grads: compute ``[dW_0, ..., dW_{L-1}, db_0, ..., db_{L-1}]`` (the order of
+            :class:`TwinQ`'s parameters); else return an empty list.
+        x_cols: if given, ``(start, stop)`` columns of ``x`` whose gradient is wanted (B,
+            stop - start); None: no input gradient.
+        consume: the caller gives up ``hidden``: the last hidden layer's buffer is reused
+            for its own gradient (one fresh (n, B, width) tensor fewer); ``hidden`` is
+            invalid afterwards.
+    """
+    n_layers = len(weights)
+    d_weights: list[torch.Tensor] = []
+    d_biases: list[torch.Tensor] = []
+    dx = None
+    g = grad_q.unsqueeze(-1)
+    for i in range(n_layers - 1, -1, -1):
+        h_in = hidden[i]
+        if param_grads:
+            d_weights.append(torch.bmm(h_in.transpose(1, 2), g))
+            d_biases.append(g.sum(1, keepdim=True))
+        if i > 0:
+            w_t = weights[i].transpose(1, 2)
+            # A one-unit layer (the Q output) makes g W^T an outer product: a broadcast
+            # product is exact and far cheaper than a k=1 matrix product.
+            if w_t.shape[1] == 1 and consume:
+                # [h > 0] g w^T in h's own buffer (h >= 0 after the ReLU, so sign(h) is the
+                # mask; 1 * g is exact, so the values equal the product below bit for bit).
+                g = h_in.sign_().mul_(g).mul_(w_t)
+            else:
+                g = g * w_t if w_t.shape[1] == 1 else torch.bmm(g, w_t)
+                g = _THRESHOLD_BACKWARD(g, h_in, 0.0, grad_input=g)  # ReLU mask, in place
+        elif x_cols is not None:
+            w0 = weights[0][:, x_cols[0] : x_cols[1], :]
+            dx = torch.bmm(g, w0.transpose(1, 2)).sum(0)
+    return dx, d_weights[::-1] + d_biases[::-1]
+
+
+class _StackedMLP(torch.autograd.Function):
+    """:func:`stacked_mlp_forward` / :func:`stacked_mlp_backward` as one autograd node.
+
+    Inputs ``(obs, action, W_0, b_0, W_1, b_1, ...)``; the MLP input is ``cat(obs, action)``.
+    Weight gradients are computed only when the weights require them (the actor loss passes
+    them detached and pays only for the input gradient), and the input gradient only for the
+    inputs that require it (usually just the action). Fewer autograd nodes and no intermediate
+    copies make this faster than the module-by-module graph; tests check it against
+    ``torch.nn.Linear`` critics.
     """
 
     @staticmethod
-    def forward(ctx, x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+    def forward(
+        ctx, obs: torch.Tensor, action: torch.Tensor, *params: torch.Tensor
+    ) -> torch.Tensor:  # type: ignore[override]
         weights, biases = params[0::2], params[1::2]
-        n = weights[0].shape[0]
-        h = x.unsqueeze(0).expand(n, -1, -1)
-        hidden: list[torch.Tensor] = [h]
-        last = len(weights) - 1
-        for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
-            h = torch.baddbmm(b, h, w)
-            if i < last:
-                h = h.relu_()
-                hidden.append(h)
+        q, hidden = stacked_mlp_forward(torch.cat((obs, action), dim=-1), weights, biases)
         ctx.save_for_backward(*hidden, *weights)
         ctx.n_layers = len(weights)
-        return h.squeeze(-1)
+        ctx.obs_dim = obs.shape[-1]
+        return q
 
     @staticmethod
     def backward(ctx, grad_q: torch.Tensor):  # type: ignore[override]
@@ -277,18 +451,90 @@ class _StackedMLP(torch.autograd.Function):
         n_layers = ctx.n_layers
         hidden, weights = saved[:n_layers], saved[n_layers:]
         needs = ctx.needs_input_grad
+        d = ctx.obs_dim
+        width = weights[0].shape[1]
+        need_obs, need_action = needs[0], needs[1]
+        cols = None
+        if need_obs or need_action:
+            cols = (0 if need_obs else d, width if need_action else d)
+        param_grads = any(needs[2:])
+        dx, dparams = stacked_mlp_backward(hidden, weights, grad_q, param_grads, cols)
+        d_obs = d_action = None
+        if dx is not None:
+            if need_obs:
+                d_obs = dx[:, :d]
+            if need_action:
+                d_action = dx[:, d - cols[0] :]
+        grads: list[torch.Tensor | None] = [d_obs, d_action]
+        for i in range(n_layers):
+            grads.append(dparams[i] if param_grads and needs[2 + 2 * i] else None)
+            grads.append(dparams[n_layers + i] if param_grads and needs[3 + 2 * i] else None)
+        return tuple(grads)
+
+
+def relu_mlp_forward(
+    x: torch.Tensor, params: Sequence[torch.Tensor]
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """``Linear -> ReLU -> ... -> Linear`` on ``x`` (B, in) with ``params = (W_0, b_0, W_1,
+    ...)`` in ``nn.Linear`` layout; returns the output and the layer inputs (no autograd graph
+    of its own: run under ``no_grad`` or inside :class:`_ReLUMLP`)."""
+    weights, biases = params[0::2], params[1::2]
+    h = x
+    hidden: list[torch.Tensor] = [x]
+    last = len(weights) - 1
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        if i < last:
+            # mm then one fused in-place bias + ReLU pass (addmm copies the bias in first).
+            h = _bias_relu_(torch.mm(h, w.t()), b)
+            hidden.append(h)
+        else:
+            h = torch.addmm(b, h, w.t())
+    return h, hidden
+
+
+class _ReLUMLP(torch.autograd.Function):
+    """``Linear -> ReLU -> ... -> Linear`` (``nn.Linear`` weight layout (out, in)) in one node.
+
+    Forward: ``h_0 = x``, ``h_l = relu(h_{l-1} W_l^T + b_l)`` for all but the last layer, whose
+    output has no activation. Backward, with ``g_L = d out``: ``dW_l = g_l^T h_{l-1}``,
+    ``db_l = sum_B g_l``, ``g_{l-1} = (g_l W_l) * [h_{l-1} > 0]`` (mask applied in place) and
+    ``dx = g_1 W_1``; only the gradients asked for are computed, and the backward stops at the
+    lowest layer that still needs one. Same values as ``nn.Linear``/``nn.ReLU`` modules (tests
+    check values and gradients), with fewer autograd nodes, no bias copy into each output and no
+    separate ReLU output or mask tensors.
+    """
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, *params: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        weights = params[0::2]
+        out, hidden = relu_mlp_forward(x, params)
+        ctx.save_for_backward(*hidden, *weights)
+        ctx.n_layers = len(weights)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out: torch.Tensor):  # type: ignore[override]
+        saved = ctx.saved_tensors
+        n_layers = ctx.n_layers
+        hidden, weights = saved[:n_layers], saved[n_layers:]
+        needs = ctx.needs_input_grad
         grads: list[torch.Tensor | None] = [None] * (1 + 2 * n_layers)
-        g = grad_q.unsqueeze(-1)
+        # lowest[i]: whether anything at layer i or below (or x) needs a gradient.
+        lowest = [needs[0]]
+        for i in range(n_layers):
+            lowest.append(lowest[-1] or needs[1 + 2 * i] or needs[2 + 2 * i])
+        g = grad_out
         for i in range(n_layers - 1, -1, -1):
             h_in = hidden[i]
             if needs[1 + 2 * i]:
-                grads[1 + 2 * i] = torch.bmm(h_in.transpose(1, 2), g)
+                grads[1 + 2 * i] = torch.mm(g.t(), h_in)
             if needs[2 + 2 * i]:
-                grads[2 + 2 * i] = g.sum(1, keepdim=True)
+                grads[2 + 2 * i] = g.sum(0)
+            if not lowest[i]:
+                break
             if i > 0:
-                g = torch.ops.aten.threshold_backward(
-                    torch.bmm(g, weights[i].transpose(1, 2)), h_in, 0.0
-                )
-            elif needs[0]:
-                grads[0] = torch.bmm(g, weights[0].transpose(1, 2)).sum(0)
+                g = torch.mm(g, weights[i])
+                g = _THRESHOLD_BACKWARD(g, h_in, 0.0, grad_input=g)  # ReLU mask, in place
+            else:
+                grads[0] = torch.mm(g, weights[0])
         return tuple(grads)

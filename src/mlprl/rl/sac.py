@@ -8,7 +8,10 @@ API notes for code built on this class (stable: the constructor, ``update``, ``a
 - optimisers are ``torch.optim.Adam(fused=True)`` (one kernel per tensor; the same algorithm as
   the loop and foreach Adams, floating-point rounding may differ in the last bit);
 - the temperature step uses the closed-form gradient ``dJ/dlog_alpha = -mean(log pi + H)``
-  (no autograd pass), and the actor loss calls ``critic(..., param_grads=False)``.
+  (no autograd pass); the critic step and the critics' part of the actor loss are
+  differentiated by hand (:meth:`TwinQ.forward_saved`, ``param_grads``, ``input_grads``), and
+  autograd only takes the actor loss's gradient from the action, ``log pi`` (and ``c(s)`` and
+  the extra loss, where they carry one) through the actor.
 
 One :meth:`SAC.update` on a batch ``(s, a, r, s', d)`` (``d`` = terminated) does, in order:
 
@@ -40,15 +43,20 @@ the ``actor_params`` argument of ``update``) builds a fresh Adam for the new set
 Termination: ``d`` is Gymnasium's ``terminated`` only; a truncated transition (time limit)
 bootstraps like any other (see :mod:`mlprl.rl.buffer`).
 
-Speed (docs/performance-sac.md): stacked twin critics in one autograd node with a hand-written
-backward, no critic weight gradients in the actor loss, fused Adam, foreach Polyak, closed-form
-temperature gradient, one host sync per update (the metrics).
+Speed (docs/performance-sac.md): stacked twin critics with a hand-written backward, called
+directly (no autograd engine) in the critic step and the actor loss; no critic weight gradients
+in the actor loss; the actor trunk, heads and squashed sample as single autograd nodes with
+hand-written backwards; fused Adam stepped through :func:`adam_step` (same kernels, without
+``Optimizer.step``'s Python bookkeeping); foreach Polyak; closed-form temperature gradient;
+actor parameters outside ``actor_params`` enter the actor forward as constants (so frozen
+modules cost no backward); one host sync per update (the metrics).
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -67,6 +75,81 @@ from mlprl.rl.networks import (
 
 CriticObsFn = Callable[[torch.Tensor], torch.Tensor]
 ExtraActorLoss = Callable[[torch.Tensor], torch.Tensor]
+
+
+def _torch_minor(version: str) -> tuple[int, int]:
+    major, minor = version.split("+")[0].split(".")[:2]
+    return int(major), int(minor)
+
+
+_FAST_ADAM = _torch_minor(torch.__version__) >= (2, 13) and hasattr(torch, "_fused_adam_")
+"""The direct fused-Adam call below uses a private torch op whose signature is the one of torch
+2.13-2.14 (the versions tested); other versions use ``Optimizer.step()``."""
+
+
+def adam_step(optimizer: torch.optim.Adam) -> None:
+    """``optimizer.step()`` of a ``fused=True`` Adam, without its Python bookkeeping.
+
+    Calls the same kernels as ``torch.optim.Adam.step`` (``_foreach_add_`` on the step counts,
+    then ``torch._fused_adam_``) on the optimiser's own state tensors, so the result is bit for
+    bit that of ``step()`` and the optimiser's ``state_dict`` stays valid. ``step()`` itself is
+    used whenever the fast path does not apply: the first step (state not created yet), a
+    parameter without gradient, non-float32 or non-CPU tensors, or options other than plain Adam
+    (amsgrad, maximize, weight decay, tensor learning rates, step hooks).
+    """
+    if (
+        not _FAST_ADAM
+        or optimizer._optimizer_step_pre_hooks
+        or optimizer._optimizer_step_post_hooks
+    ):
+        optimizer.step()
+        return
+    calls = []
+    for group in optimizer.param_groups:
+        if (
+            not group.get("fused")
+            or group["amsgrad"]
+            or group["maximize"]
+            or group["weight_decay"] != 0
+            or group["capturable"]
+            or group["differentiable"]
+            or isinstance(group["lr"], torch.Tensor)
+        ):
+            optimizer.step()
+            return
+        params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
+        for p in group["params"]:
+            state = optimizer.state.get(p)
+            grad = p.grad
+            if grad is None or not state or p.dtype != torch.float32 or p.device.type != "cpu":
+                optimizer.step()
+                return
+            params.append(p)
+            grads.append(grad)
+            exp_avgs.append(state["exp_avg"])
+            exp_avg_sqs.append(state["exp_avg_sq"])
+            steps.append(state["step"])
+        calls.append((group, params, grads, exp_avgs, exp_avg_sqs, steps))
+    for group, params, grads, exp_avgs, exp_avg_sqs, steps in calls:
+        beta1, beta2 = group["betas"]
+        torch._foreach_add_(steps, 1)
+        torch._fused_adam_(
+            params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            [],
+            steps,
+            amsgrad=False,
+            lr=group["lr"],
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=0.0,
+            eps=group["eps"],
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
 
 
 class SAC:
@@ -203,7 +286,23 @@ class SAC:
                 "actor_params must name at least one parameter; use train_actor=False instead"
             )
         self._actor_params = params
+        self._frozen_actor = [p for p in self.actor.parameters() if id(p) not in seen]
         self.actor_optimizer = self._adam(params)
+
+    @contextlib.contextmanager
+    def _frozen_actor_params_constant(self) -> Iterator[None]:
+        """Within the block, actor parameters outside ``actor_params`` enter as constants
+        (``requires_grad`` off, restored on exit), so no graph is recorded for them and no
+        gradient is computed for them: the hand-written network backwards
+        (:mod:`mlprl.rl.networks`) skip what their inputs do not need."""
+        switched = [p for p in self._frozen_actor if p.requires_grad]
+        for p in switched:
+            p.requires_grad_(False)
+        try:
+            yield
+        finally:
+            for p in switched:
+                p.requires_grad_(True)
 
     def _same_actor_params(self, params: Iterable[nn.Parameter]) -> bool:
         return [id(p) for p in params] == [id(p) for p in self._actor_params]
@@ -285,7 +384,7 @@ class SAC:
 
         need_pi = train_actor or train_alpha
         if need_pi:
-            with torch.set_grad_enabled(train_actor):
+            with torch.set_grad_enabled(train_actor), self._frozen_actor_params_constant():
                 pi_action, log_pi = self._sample(batch.obs, self.generator)
             metrics["values/log_pi"] = log_pi.detach().mean()
 
@@ -293,39 +392,73 @@ class SAC:
             # J(alpha) = -mean(log_alpha (log pi + H)): its gradient is -mean(log pi + H).
             shifted = log_pi.detach().mean() + self.target_entropy
             self.log_alpha.grad = -shifted
-            self.alpha_optimizer.step()
+            adam_step(self.alpha_optimizer)
             alpha_loss = -log_alpha * shifted
             metrics["losses/alpha"] = alpha_loss.detach()
 
         if train_critic:
             target = self.td_target(batch, alpha)
             with torch.no_grad():
+                # Nothing upstream of the critics needs this loss's gradient (c(s) is taken
+                # without gradient), so the critic step is computed directly, without the
+                # autograd engine: dJ/dQ_j = (Q_j - y) / B, then the stacked backward.
                 critic_obs = self._critic_obs(batch.obs)
-            q = self.critic(critic_obs, batch.actions)
-            critic_loss = 0.5 * (q - target.unsqueeze(0)).square().mean(1).sum()
-            self.critic_optimizer.zero_grad(set_to_none=True)
-            critic_loss.backward(inputs=self._critic_params)
-            self.critic_optimizer.step()
+                q, saved = self.critic.forward_saved(critic_obs, batch.actions)
+                td_error = q - target.unsqueeze(0)
+                critic_loss = 0.5 * td_error.square().mean(1).sum()
+                grads = self.critic.param_grads(saved, td_error / td_error.shape[1])
+                del saved
+            for param, grad in zip(self._critic_params, grads, strict=True):
+                param.grad = grad
+            adam_step(self.critic_optimizer)
             metrics["losses/critic"] = critic_loss.detach()
             metrics["values/q"] = q.detach().mean()
 
         if train_actor:
-            q_pi = (
-                self.critic(self._critic_obs(batch.obs), pi_action, param_grads=False).min(0).values
-            )
-            actor_loss = (alpha * log_pi - q_pi).mean()
-            if extra_actor_loss is not None:
-                extra = extra_actor_loss(batch.obs)
-                if extra.ndim != 0:
-                    raise ValueError(
-                        f"extra_actor_loss must return a scalar, got shape {tuple(extra.shape)}"
-                    )
+            with self._frozen_actor_params_constant():
+                critic_obs = self._critic_obs(batch.obs)
+                extra = None
+                if extra_actor_loss is not None:
+                    extra = extra_actor_loss(batch.obs)
+                    if extra.ndim != 0:
+                        raise ValueError(
+                            f"extra_actor_loss must return a scalar, got shape {tuple(extra.shape)}"
+                        )
+            # J(pi) = mean(alpha log pi - min_j Q_j(c(s), a~)) + extra. The critics' part is
+            # differentiated by hand (their weights are constants here): dJ/dQ_j = -1/B where
+            # critic j is the minimum, back through the stacked critic to a~ (and to c(s) if
+            # it carries a gradient); dJ/dlog pi = alpha / B. autograd then takes these
+            # gradients through the actor (and the hook and the extra loss) in one pass.
+            with torch.no_grad():
+                q_pi, saved = self.critic.forward_saved(critic_obs, pi_action)
+                q_min, argmin = q_pi.min(0)
+                n = q_min.shape[0]
+                actor_loss = (alpha * log_pi - q_min).mean()
+                grad_q = torch.zeros_like(q_pi).scatter_(0, argmin.unsqueeze(0), -1.0 / n)
+                grad_obs, grad_action = self.critic.input_grads(
+                    saved, grad_q, obs=critic_obs.requires_grad
+                )
+                del saved
+            pairs = [(pi_action, grad_action), (log_pi, (alpha / n).expand_as(log_pi))]
+            if grad_obs is not None:
+                pairs.append((critic_obs, grad_obs))
+            if extra is not None:
                 metrics["losses/actor_extra"] = extra.detach()
-                actor_loss = actor_loss + extra
-            self.actor_optimizer.zero_grad(set_to_none=True)
-            actor_loss.backward(inputs=self._actor_params)
-            self.actor_optimizer.step()
-            metrics["losses/actor"] = actor_loss.detach()
+                actor_loss = actor_loss + extra.detach()
+                pairs.append((extra, torch.ones_like(extra)))
+            pairs = [(t, g) for t, g in pairs if t.requires_grad]
+            if not pairs:
+                raise RuntimeError(
+                    "the actor loss does not depend on any trained actor parameter "
+                    "(nothing in it requires grad)"
+                )
+            for param in self._actor_params:
+                param.grad = None
+            torch.autograd.backward(
+                [t for t, _ in pairs], [g for _, g in pairs], inputs=self._actor_params
+            )
+            adam_step(self.actor_optimizer)
+            metrics["losses/actor"] = actor_loss
 
         if train_critic:
             with torch.no_grad():

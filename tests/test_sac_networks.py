@@ -1,0 +1,98 @@
+"""Hand-written backwards of the SAC networks against autograd on the module-by-module and
+formula-by-formula graphs (float64: summation order is the only difference, so 1e-12), and the
+direct (no-autograd) critic and Adam paths against the autograd / ``step()`` ones (bit-exact:
+same kernels in the same order)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from mlprl.rl.networks import (
+    LOG_SQRT_2PI,
+    SquashedGaussianActor,
+    TwinQ,
+    squashed_gaussian_sample,
+    tanh_log_det,
+)
+from mlprl.rl.sac import adam_step
+
+
+@pytest.mark.parametrize("hidden", [(7,), (7, 6)])
+def test_actor_gaussian_params_values_and_gradients_equal_module_graph(hidden):
+    """One-node actor (trunk + merged heads) = trunk modules + two nn.Linear heads + clamp."""
+    torch.manual_seed(0)
+    actor = SquashedGaussianActor(5, 3, hidden, (-1.0, 0.5)).double()
+    obs = torch.randn(9, 5, dtype=torch.float64, requires_grad=True)
+    w_mean, w_std = torch.randn(9, 3, dtype=torch.float64), torch.randn(9, 3, dtype=torch.float64)
+    mean, log_std = actor.gaussian_params(obs)
+    h = actor.trunk(obs)
+    mean_ref, log_std_ref = actor.mean_head(h), actor.log_std_head(h).clamp(-1.0, 0.5)
+    torch.testing.assert_close(mean, mean_ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(log_std, log_std_ref, rtol=1e-12, atol=1e-12)
+    inputs = [obs, *actor.parameters()]
+    ours = torch.autograd.grad((mean * w_mean).sum() + (log_std * w_std).sum(), inputs)
+    ref = torch.autograd.grad((mean_ref * w_mean).sum() + (log_std_ref * w_std).sum(), inputs)
+    for a, b in zip(ours, ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_squashed_sample_gradients_equal_formula_graph():
+    """The one-node sample's backward = autograd through the formulas, |u| up to ~12. Tolerance
+    1e-8, not 1e-12: for u < -10 torch's softplus switches to its linear branch (threshold 20 on
+    -2u), so autograd's derivative of the log-determinant is -2 exactly where the true one,
+    2 tanh(u) (what the node uses), differs by ~1e-9; elsewhere they agree to ~1e-15."""
+    g = torch.Generator().manual_seed(1)
+    mean = (4 * torch.randn(64, 2, dtype=torch.float64, generator=g)).requires_grad_()
+    log_std = torch.randn(64, 2, dtype=torch.float64, generator=g).requires_grad_()
+    state = g.get_state()
+    action, log_prob = squashed_gaussian_sample(mean, log_std, g)
+    g.set_state(state)
+    eps = torch.randn(64, 2, dtype=torch.float64, generator=g)
+    u = mean + torch.exp(log_std) * eps
+    log_prob_ref = (-0.5 * eps.square() - log_std - LOG_SQRT_2PI).sum(-1) - tanh_log_det(u).sum(-1)
+    torch.testing.assert_close(action, torch.tanh(u), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(log_prob, log_prob_ref, rtol=1e-12, atol=1e-12)
+    w_a, w_lp = torch.randn(64, 2, dtype=torch.float64), torch.randn(64, dtype=torch.float64)
+    ours = torch.autograd.grad((action * w_a).sum() + (log_prob * w_lp).sum(), [mean, log_std])
+    loss_ref = (torch.tanh(u) * w_a).sum() + (log_prob_ref * w_lp).sum()
+    ref = torch.autograd.grad(loss_ref, [mean, log_std])
+    for a, b in zip(ours, ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-8, atol=1e-8)
+
+
+def test_direct_critic_gradients_equal_autograd_node_bit_for_bit():
+    """forward_saved + param_grads / input_grads give exactly what the autograd node gives."""
+    torch.manual_seed(2)
+    twin = TwinQ(5, 2, (16, 16))
+    obs, act = torch.randn(32, 5), torch.randn(32, 2, requires_grad=True)
+    grad_q = torch.randn(2, 32)
+    q = twin(obs, act)
+    (q * grad_q).sum().backward()
+    q_direct, saved = twin.forward_saved(obs, act.detach())
+    grads = twin.param_grads(saved, grad_q)
+    assert torch.equal(q.detach(), q_direct)
+    for p, g in zip(twin.parameters(), grads, strict=True):
+        assert torch.equal(p.grad, g)
+    _, saved = twin.forward_saved(obs, act.detach())
+    d_obs, d_act = twin.input_grads(saved, grad_q)
+    assert d_obs is None and torch.equal(d_act, act.grad)
+
+
+def test_adam_step_equals_optimizer_step_bit_for_bit():
+    """adam_step (the fused kernels called directly) = torch.optim.Adam(fused=True).step()."""
+    torch.manual_seed(3)
+    ps = [torch.randn(5, 3, requires_grad=True), torch.randn(7, requires_grad=True)]
+    qs = [p.detach().clone().requires_grad_(True) for p in ps]
+    opt_ref = torch.optim.Adam(ps, lr=1e-3, fused=True)
+    opt = torch.optim.Adam(qs, lr=1e-3, fused=True)
+    for _ in range(5):
+        for p, q in zip(ps, qs, strict=True):
+            p.grad = torch.randn_like(p)
+            q.grad = p.grad.clone()
+        opt_ref.step()
+        adam_step(opt)
+    for p, q in zip(ps, qs, strict=True):
+        assert torch.equal(p, q)
+        for key in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(opt_ref.state[p][key], opt.state[q][key])
