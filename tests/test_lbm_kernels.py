@@ -48,8 +48,8 @@ def _faces(config: str, d: int) -> dict:
     return {}
 
 
-def _build(device, lattice, collision, config, dtype=np.float64, batch=None, seed=0):
-    shape = SHAPES[lattice]
+def _build(device, lattice, collision, config, dtype=np.float64, batch=None, seed=0, shape=None):
+    shape = SHAPES[lattice] if shape is None else shape
     d = len(shape)
     sim = LBM(lattice, shape, tau=0.56, collision=collision, device=device, dtype=dtype,
               batch=batch)
@@ -88,6 +88,24 @@ def test_cpu_kernel_matches_numpy_oracle(lattice, collision):
         rho_c, u_c = cpu.macroscopic()
         np.testing.assert_allclose(u_c, u_r, rtol=0, atol=1e-12)
         assert np.abs(ref.f - _build("numpy", lattice, collision, config)[0].f).max() > 1e-4
+
+
+@pytest.mark.parametrize("lattice", ["D3Q19", "D3Q27"])
+@pytest.mark.parametrize("shape", [(5, 4, 37), (3, 5, 70), (4, 3, 1), (3, 3, 19)])
+def test_3d_long_rows_match_numpy_oracle(lattice, shape):
+    """Rows long enough for the vectorised interior loop (whole 8-cell vectors, then the last
+    vector again), a remainder-free and a one-cell row: every boundary kind, moving solids,
+    forcing and a batch of 2 against the NumPy oracle, 1e-12 in float64."""
+    for collision in ("bgk", "rbgk_smagorinsky"):
+        for config in ("periodic", "channel", "pressure"):
+            for batch in (None, 2):
+                ref, _, _ = _build("numpy", lattice, collision, config, batch=batch, shape=shape)
+                cpu, _, _ = _build("cpu", lattice, collision, config, batch=batch, shape=shape)
+                ref.step(6)
+                cpu.step(6)
+                np.testing.assert_allclose(
+                    cpu.f, ref.f, rtol=0, atol=1e-12, err_msg=f"{collision} {config} {batch}"
+                )
 
 
 def test_float32_kernel_matches_oracle():

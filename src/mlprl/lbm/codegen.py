@@ -24,8 +24,6 @@ import numpy as np
 from .lattice import LATTICE_NAMES, get_lattice
 
 MODELS = ("bgk", "trt", "rbgk_smagorinsky")
-#: cells per block staged in stack buffers (see :mod:`mlprl.lbm.stack`)
-BLOCK = 64
 _AX = "xyz"
 # constants tuple passed to every cell function, in this order
 CONSTS = ("one", "k3", "k45", "k15", "k9", "half", "cs2", "two", "omega", "omega_m", "tau0",
@@ -176,8 +174,47 @@ def _src_index(cval: int, here: str, minus: str, plus: str) -> str:
     return {0: here, 1: minus, -1: plus}[int(cval)]
 
 
-def kernel_source(name: str, model: str, blocked: bool = True) -> str:
-    """Source of the fused CPU row kernel of one lattice x collision pair."""
+def row_source(name: str, model: str) -> str:
+    """Source of the row-interior function: cells ``z0 <= z < z1`` of one row, raw pointers in.
+
+    Compiled with every pointer argument ``noalias`` (:class:`mlprl.lbm.stack.NoAliasCompiler`,
+    C's ``restrict``): the q source rows (old buffer) and the q output rows are disjoint, so LLVM
+    vectorises the loop with no runtime alias checks and no staging copies.
+    """
+    lat = get_lattice(name)
+    c = lat.c3
+    q = lat.q
+    tag = f"{name.lower()}_{model}"
+    srcs = ", ".join(f"s{i}" for i in range(q))
+    outs = ", ".join(f"d{i}" for i in range(q))
+    store = "\n".join(f"            d{i}[z] = o[{i}]" for i in range(q))
+    loads = ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', 'z - 1', 'z + 1')}]" for i in range(q))
+    L = ["@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)",
+         f"def row_{tag}({srcs},",
+         f"        {outs}, g0, g1, g2, z0, z1, has_force, k):",
+         "    if has_force:",
+         "        for z in range(z0, z1):",
+         f"            o = cell_{tag}_f(({loads},), g0[z], g1[z], g2[z], k)",
+         store,
+         "    else:",
+         "        for z in range(z0, z1):",
+         f"            o = cell_{tag}(({loads},), k)",
+         store]
+    return "\n".join(L) + "\n"
+
+
+def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
+    """Source of the fused CPU row kernel of one lattice x collision pair.
+
+    ``mode`` says how a row is updated. ``"rows"`` (D2Q9): one loop over numba array views of
+    the rows, storing to the destination rows directly (it vectorises with runtime alias
+    checks), the two end nodes inline. ``"restrict"`` (3-D lattices): rows addressed by raw
+    pointers (:func:`mlprl.lbm.stack.row_pointer`: no negative-index wraparound, so plain vector
+    loads) and updated by the ``noalias`` function of :func:`row_source`, the ends inline.
+    """
+    if mode not in ("rows", "restrict"):
+        raise ValueError(f"mode must be 'rows' or 'restrict', got {mode!r}")
+    ptrs = mode == "restrict"
     lat = get_lattice(name)
     c = lat.c3
     q = lat.q
@@ -199,114 +236,100 @@ def kernel_source(name: str, model: str, blocked: bool = True) -> str:
          "         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],",
          f"         w[{wfirst[0]}], w[{wfirst[1]}], w[{wfirst[2]}], w[{wfirst[3]}])",
          "    zero = prm[P_ZERO]",
-         "    nrows = nb * nx * ny",
-         "    for ch in prange(nchunks):",
-         f"        tmp = np.empty(({q}, 1), dtype=fo.dtype)",
-         f"        ib = carray(stack_buffer({q * BLOCK}, fo.dtype), {q * BLOCK})",
-         f"        ob = carray(stack_buffer({q * BLOCK}, fo.dtype), {q * BLOCK})",
-         f"        gb = carray(stack_buffer({3 * BLOCK}, fo.dtype), {3 * BLOCK})",
-         "        r0 = ch * nrows // nchunks",
-         "        r1 = (ch + 1) * nrows // nchunks",
-         "        for r in range(r0, r1):",
-         "            b = r // (nx * ny)",
-         "            x = (r // ny) % nx",
-         "            y = r % ny",
-         "            xm = x - 1",
-         "            if xm < 0:",
-         "                xm = nx - 1 if px else 0",
-         "            xp = x + 1",
-         "            if xp >= nx:",
-         "                xp = 0 if px else nx - 1",
-         "            ym = y - 1",
-         "            if ym < 0:",
-         "                ym = ny - 1 if py else 0",
-         "            yp = y + 1",
-         "            if yp >= ny:",
-         "                yp = 0 if py else ny - 1"]
+         "    nrows = nb * nx * ny"]
+    L += ["    for ch in prange(nchunks):",
+          f"        tmp = np.empty(({q}, 1), dtype=fo.dtype)"]
+    L += ["        r0 = ch * nrows // nchunks",
+          "        r1 = (ch + 1) * nrows // nchunks",
+          "        for r in range(r0, r1):",
+          "            b = r // (nx * ny)",
+          "            x = (r // ny) % nx",
+          "            y = r % ny",
+          "            xm = x - 1",
+          "            if xm < 0:",
+          "                xm = nx - 1 if px else 0",
+          "            xp = x + 1",
+          "            if xp >= nx:",
+          "                xp = 0 if px else nx - 1",
+          "            ym = y - 1",
+          "            if ym < 0:",
+          "                ym = ny - 1 if py else 0",
+          "            yp = y + 1",
+          "            if yp >= ny:",
+          "                yp = 0 if py else ny - 1",
+          "            fb = b if has_force else 0",
+          "            fxr = x if has_force else 0",
+          "            fyr = y if has_force else 0",
+          "            special = rowflag[b, x, y] != 0"]
     for i in range(q):
         xi = _src_index(c[i, 0], "x", "xm", "xp")
         yi = _src_index(c[i, 1], "y", "ym", "yp")
-        L.append(f"            s{i} = fo[b, {i}, {xi}, {yi}]")
-        L.append(f"            d{i} = fn[b, {i}, x, y]")
-    L += ["            fb = b if has_force else 0",
-          "            fxr = x if has_force else 0",
-          "            fyr = y if has_force else 0",
-          "            g0 = force[fb, 0, fxr, fyr]",
-          "            g1 = force[fb, 1, fxr, fyr]",
-          "            g2 = force[fb, 2, fxr, fyr]"]
+        if ptrs:
+            L.append(f"            s{i} = row_pointer(fo, b, {i}, {xi}, {yi})")
+            L.append(f"            d{i} = row_pointer(fn, b, {i}, x, y)")
+        else:
+            L.append(f"            s{i} = fo[b, {i}, {xi}, {yi}]")
+            L.append(f"            d{i} = fn[b, {i}, x, y]")
+    if ptrs:
+        L += [f"            g{a} = row_pointer(force, fb, {a}, fxr, fyr)" for a in range(3)]
+    else:
+        L += [f"            g{a} = force[fb, {a}, fxr, fyr]" for a in range(3)]
 
     cell = f"cell_{tag}"
+    srcs = ", ".join(f"s{i}" for i in range(q))
+    dsts = ", ".join(f"d{i}" for i in range(q))
+
     def loads(zm: str, zp: str) -> str:
         return ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', zm, zp)}]" for i in range(q))
 
-    store = "\n".join(f"                d{i}[z] = o[{i}]" for i in range(q))
-    if not blocked:
+    def ends(indent: str, store: str) -> list[str]:
+        # The row's two end nodes: a FLUID end node has no solid source
+        # and no link through a non-periodic face, so its z neighbours wrap; it is updated
+        # inline (a call of the node function would pay atomic reference-count updates of its
+        # array arguments, on cache lines that all threads share).
+        e = indent
+        skip = "special and ntype[b, x, y, z] != FLUID"
+        out = [f"{e}for e in range(2 if nz > 1 else 1):",
+               f"{e}    z = 0 if e == 0 else nz - 1",
+               f"{e}    if {skip}:",
+               f"{e}        continue",
+               f"{e}    zm = z - 1 if z > 0 else nz - 1",
+               f"{e}    zp = z + 1 if z < nz - 1 else 0",
+               f"{e}    if has_force:",
+               f"{e}        o = {cell}_f(({loads('zm', 'zp')},), g0[z], g1[z], g2[z], k)",
+               f"{e}    else:",
+               f"{e}        o = {cell}(({loads('zm', 'zp')},), k)"]
+        out += [f"{e}    {store.format(i=i, i2=2 * i)} = o[{i}]" for i in range(q)]
+        return out
+
+    if not ptrs:
+        store = "\n".join(f"                    d{i}[z] = o[{i}]" for i in range(q))
         L += ["            if has_force:",
               "                for z in range(1, nz - 1):",
               f"                    o = {cell}_f(({loads('z - 1', 'z + 1')},), g0[z], g1[z], g2[z], k)",
-              store.replace("                d", "                    d"),
+              store,
               "            else:",
               "                for z in range(1, nz - 1):",
               f"                    o = {cell}(({loads('z - 1', 'z + 1')},), k)",
-              store.replace("                d", "                    d")]
-    else:
-        ib = lambda i, j="j": f"ib[{i * BLOCK} + {j}]" if i else f"ib[{j}]"  # noqa: E731
-        # blocks cover the whole row, ends included: a source outside the row wraps (right for
-        # FLUID end nodes; the others are redone on the scalar path below)
-        L += ["            for z0 in range(0, nz, BLOCK):",
-              "                nblk = min(BLOCK, nz - z0)",
-              "                jlo = 1 if z0 == 0 else 0",
-              "                jhi = nblk - 1 if z0 + nblk == nz else nblk"]
-        for i in range(q):
-            cz = int(c[i, 2])
-            if cz == 0:
-                L += ["                for j in range(nblk):",
-                      f"                    {ib(i)} = s{i}[z0 + j]"]
-            elif cz == 1:
-                L += ["                for j in range(jlo, nblk):",
-                      f"                    {ib(i)} = s{i}[z0 + j - 1]",
-                      "                if jlo == 1:",
-                      f"                    {ib(i, '0')} = s{i}[nz - 1]"]
-            else:
-                L += ["                for j in range(jhi):",
-                      f"                    {ib(i)} = s{i}[z0 + j + 1]",
-                      "                if jhi < nblk:",
-                      f"                    {ib(i, 'jhi')} = s{i}[0]"]
-        ins = ", ".join(ib(i) for i in range(q))
-        outs = "\n".join(f"                        ob[{i * BLOCK} + j] = o[{i}]" for i in range(q))
-        L += ["                if has_force:",
-              "                    for j in range(nblk):",
-              "                        gb[j] = g0[z0 + j]",
-              f"                        gb[{BLOCK} + j] = g1[z0 + j]",
-              f"                        gb[{2 * BLOCK} + j] = g2[z0 + j]",
-              "                    for j in range(nblk):",
-              f"                        o = {cell}_f(({ins},), gb[j], gb[{BLOCK} + j], gb[{2 * BLOCK} + j], k)",
-              outs,
-              "                else:",
-              "                    for j in range(nblk):",
-              f"                        o = {cell}(({ins},), k)",
-              outs]
-        for i in range(q):
-            L += ["                for j in range(nblk):",
-                  f"                    d{i}[z0 + j] = ob[{i * BLOCK} + j]"]
-    L.append("            special = rowflag[b, x, y] != 0")
-    if not blocked:
-        # The row's two end nodes: a FLUID end node has no solid source and no link through a
-        # non-periodic face, so its z neighbours wrap; it is updated inline (a call of the node
-        # function would pay atomic reference-count updates of its array arguments, on cache
-        # lines that all threads share).
-        ends = loads("zm", "zp")
-        L += ["            for e in range(2 if nz > 1 else 1):",
-              "                z = 0 if e == 0 else nz - 1",
-              "                if special and ntype[b, x, y, z] != FLUID:",
-              "                    continue",
-              "                zm = z - 1 if z > 0 else nz - 1",
-              "                zp = z + 1 if z < nz - 1 else 0",
-              "                if has_force:",
-              f"                    o = {cell}_f(({ends},), g0[z], g1[z], g2[z], k)",
-              "                else:",
-              f"                    o = {cell}(({ends},), k)",
               store]
+        L += ends("            ", "d{i}[z]")
+    else:
+        # interior cells: whole vectors first, then the last VEC cells once more as one vector
+        # (a pull update is idempotent: recomputing a cell writes the same value) instead of a
+        # scalar remainder of up to VEC - 1 cells, each as costly as most of a vector iteration.
+        # (z bounds as computed ints: literal arguments would compile other specialisations.)
+        call = (f"            row_{tag}({srcs},\n"
+                f"                {dsts}, g0, g1, g2, {{lo}}, {{hi}}, has_force, k)")
+        L += ["            z1 = min(nz, 1)",
+              "            n = nz - 2",
+              "            if n >= VEC:",
+              "                zv = z1 + n - n % VEC",
+              "    " + call.format(lo="z1", hi="zv").replace("\n", "\n    "),
+              "                if zv < nz - 1:",
+              "        " + call.format(lo="nz - 1 - VEC", hi="nz - 1").replace("\n", "\n        "),
+              "            else:",
+              "    " + call.format(lo="z1", hi="nz - 1").replace("\n", "\n    ")]
+        L += ends("            ", "d{i}[z]")
     L += [
           # rows holding a non-plain node: those nodes on the scalar path
           "            if special:",
@@ -359,7 +382,7 @@ row kernels, one per lattice x collision model. See :mod:`mlprl.lbm.codegen`.
 import math
 
 import numpy as np
-from numba import carray, njit, prange
+from numba import njit, prange
 
 from .codes import (
     FLUID,
@@ -382,28 +405,32 @@ from .codes import (
     SOLID,
 )
 from .kernels_cpu import fix_node, gather_node
-from .stack import stack_buffer
+from .stack import NoAliasCompiler, row_pointer
 
-BLOCK = {BLOCK}
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
 _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy", forceinline=True)
+_ROW_OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
+#: cells per vector iteration of the row functions (8 float32 in a ymm register)
+VEC = 8
 '''
 
 
-def _blocked(name: str) -> bool:
-    """Stage 3-D rows in stack buffers (measured 2x faster for D3Q19); D2Q9 vectorises directly."""
-    return get_lattice(name).d == 3
+def _mode(name: str) -> str:
+    """3-D lattices: restrict row functions; D2Q9 vectorises over plain row views."""
+    return "restrict" if get_lattice(name).d == 3 else "rows"
 
 
-def module_source(blocked=_blocked) -> str:
-    parts = [HEADER.replace("{BLOCK}", str(BLOCK))]
+def module_source(mode=_mode) -> str:
+    parts = [HEADER]
     for name in LATTICE_NAMES:
         for model in MODELS:
             parts.append("\n\n" + cell_source(name, model, False))
             parts.append("\n\n" + cell_source(name, model, True))
             parts.append("\n\n" + node_source(name, model))
-            parts.append("\n\n" + kernel_source(name, model, blocked(name)))
+            if mode(name) == "restrict":
+                parts.append("\n\n" + row_source(name, model))
+            parts.append("\n\n" + kernel_source(name, model, mode(name)))
     table = ["\n\nSTEP_KERNELS = {"]
     for name in LATTICE_NAMES:
         for model in MODELS:

@@ -8,7 +8,7 @@ row kernels, one per lattice x collision model. See :mod:`mlprl.lbm.codegen`.
 import math
 
 import numpy as np
-from numba import carray, njit, prange
+from numba import njit, prange
 
 from .codes import (
     FLUID,
@@ -31,12 +31,14 @@ from .codes import (
     SOLID,
 )
 from .kernels_cpu import fix_node, gather_node
-from .stack import stack_buffer
+from .stack import NoAliasCompiler, row_pointer
 
-BLOCK = 64
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
 _CELL_OPTS = dict(cache=True, fastmath=True, error_model="numpy", forceinline=True)
+_ROW_OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
+#: cells per vector iteration of the row functions (8 float32 in a ymm register)
+VEC = 8
 
 
 @njit(**_CELL_OPTS)
@@ -183,9 +185,6 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(576, fo.dtype), 576)
-        ob = carray(stack_buffer(576, fo.dtype), 576)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -204,6 +203,10 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
+            fb = b if has_force else 0
+            fxr = x if has_force else 0
+            fyr = y if has_force else 0
+            special = rowflag[b, x, y] != 0
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -222,9 +225,6 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             d7 = fn[b, 7, x, y]
             s8 = fo[b, 8, xp, y]
             d8 = fn[b, 8, x, y]
-            fb = b if has_force else 0
-            fxr = x if has_force else 0
-            fyr = y if has_force else 0
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
@@ -252,7 +252,6 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            special = rowflag[b, x, y] != 0
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -449,9 +448,6 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(576, fo.dtype), 576)
-        ob = carray(stack_buffer(576, fo.dtype), 576)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -470,6 +466,10 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
+            fb = b if has_force else 0
+            fxr = x if has_force else 0
+            fyr = y if has_force else 0
+            special = rowflag[b, x, y] != 0
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -488,9 +488,6 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             d7 = fn[b, 7, x, y]
             s8 = fo[b, 8, xp, y]
             d8 = fn[b, 8, x, y]
-            fb = b if has_force else 0
-            fxr = x if has_force else 0
-            fyr = y if has_force else 0
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
@@ -518,7 +515,6 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            special = rowflag[b, x, y] != 0
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -704,9 +700,6 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(576, fo.dtype), 576)
-        ob = carray(stack_buffer(576, fo.dtype), 576)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -725,6 +718,10 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
+            fb = b if has_force else 0
+            fxr = x if has_force else 0
+            fyr = y if has_force else 0
+            special = rowflag[b, x, y] != 0
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -743,9 +740,6 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
             d7 = fn[b, 7, x, y]
             s8 = fo[b, 8, xp, y]
             d8 = fn[b, 8, x, y]
-            fb = b if has_force else 0
-            fxr = x if has_force else 0
-            fyr = y if has_force else 0
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
@@ -773,7 +767,6 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            special = rowflag[b, x, y] != 0
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -1011,6 +1004,55 @@ def node_d3q19_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y
     fn[b, 18, x, y, z] = o[18]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d3q19_bgk_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+    else:
+        for z in range(z0, z1):
+            o = cell_d3q19_bgk((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -1029,9 +1071,6 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(1216, fo.dtype), 1216)
-        ob = carray(stack_buffer(1216, fo.dtype), 1216)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -1050,199 +1089,92 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, ym]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, x, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, x, yp]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xp, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xm, ym]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xm, y]
-            d8 = fn[b, 8, x, y]
-            s9 = fo[b, 9, xm, y]
-            d9 = fn[b, 9, x, y]
-            s10 = fo[b, 10, xm, yp]
-            d10 = fn[b, 10, x, y]
-            s11 = fo[b, 11, x, ym]
-            d11 = fn[b, 11, x, y]
-            s12 = fo[b, 12, x, ym]
-            d12 = fn[b, 12, x, y]
-            s13 = fo[b, 13, x, yp]
-            d13 = fn[b, 13, x, y]
-            s14 = fo[b, 14, x, yp]
-            d14 = fn[b, 14, x, y]
-            s15 = fo[b, 15, xp, ym]
-            d15 = fn[b, 15, x, y]
-            s16 = fo[b, 16, xp, y]
-            d16 = fn[b, 16, x, y]
-            s17 = fo[b, 17, xp, y]
-            d17 = fn[b, 17, x, y]
-            s18 = fo[b, 18, xp, yp]
-            d18 = fn[b, 18, x, y]
             fb = b if has_force else 0
             fxr = x if has_force else 0
             fyr = y if has_force else 0
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(0, nz, BLOCK):
-                nblk = min(BLOCK, nz - z0)
-                jlo = 1 if z0 == 0 else 0
-                jhi = nblk - 1 if z0 + nblk == nz else nblk
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[192 + j] = s3[z0 + j - 1]
-                if jlo == 1:
-                    ib[192 + 0] = s3[nz - 1]
-                for j in range(jhi):
-                    ib[256 + j] = s4[z0 + j + 1]
-                if jhi < nblk:
-                    ib[256 + jhi] = s4[0]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[512 + j] = s8[z0 + j - 1]
-                if jlo == 1:
-                    ib[512 + 0] = s8[nz - 1]
-                for j in range(jhi):
-                    ib[576 + j] = s9[z0 + j + 1]
-                if jhi < nblk:
-                    ib[576 + jhi] = s9[0]
-                for j in range(nblk):
-                    ib[640 + j] = s10[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[704 + j] = s11[z0 + j - 1]
-                if jlo == 1:
-                    ib[704 + 0] = s11[nz - 1]
-                for j in range(jhi):
-                    ib[768 + j] = s12[z0 + j + 1]
-                if jhi < nblk:
-                    ib[768 + jhi] = s12[0]
-                for j in range(jlo, nblk):
-                    ib[832 + j] = s13[z0 + j - 1]
-                if jlo == 1:
-                    ib[832 + 0] = s13[nz - 1]
-                for j in range(jhi):
-                    ib[896 + j] = s14[z0 + j + 1]
-                if jhi < nblk:
-                    ib[896 + jhi] = s14[0]
-                for j in range(nblk):
-                    ib[960 + j] = s15[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1024 + j] = s16[z0 + j - 1]
-                if jlo == 1:
-                    ib[1024 + 0] = s16[nz - 1]
-                for j in range(jhi):
-                    ib[1088 + j] = s17[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1088 + jhi] = s17[0]
-                for j in range(nblk):
-                    ib[1152 + j] = s18[z0 + j]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d3q19_bgk_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                else:
-                    for j in range(nblk):
-                        o = cell_d3q19_bgk((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
-                for j in range(nblk):
-                    d9[z0 + j] = ob[576 + j]
-                for j in range(nblk):
-                    d10[z0 + j] = ob[640 + j]
-                for j in range(nblk):
-                    d11[z0 + j] = ob[704 + j]
-                for j in range(nblk):
-                    d12[z0 + j] = ob[768 + j]
-                for j in range(nblk):
-                    d13[z0 + j] = ob[832 + j]
-                for j in range(nblk):
-                    d14[z0 + j] = ob[896 + j]
-                for j in range(nblk):
-                    d15[z0 + j] = ob[960 + j]
-                for j in range(nblk):
-                    d16[z0 + j] = ob[1024 + j]
-                for j in range(nblk):
-                    d17[z0 + j] = ob[1088 + j]
-                for j in range(nblk):
-                    d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, ym)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, x, yp)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xp, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xm, ym)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xm, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            s9 = row_pointer(fo, b, 9, xm, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            s10 = row_pointer(fo, b, 10, xm, yp)
+            d10 = row_pointer(fn, b, 10, x, y)
+            s11 = row_pointer(fo, b, 11, x, ym)
+            d11 = row_pointer(fn, b, 11, x, y)
+            s12 = row_pointer(fo, b, 12, x, ym)
+            d12 = row_pointer(fn, b, 12, x, y)
+            s13 = row_pointer(fo, b, 13, x, yp)
+            d13 = row_pointer(fn, b, 13, x, y)
+            s14 = row_pointer(fo, b, 14, x, yp)
+            d14 = row_pointer(fn, b, 14, x, y)
+            s15 = row_pointer(fo, b, 15, xp, ym)
+            d15 = row_pointer(fn, b, 15, x, y)
+            s16 = row_pointer(fo, b, 16, xp, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            s17 = row_pointer(fo, b, 17, xp, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            s18 = row_pointer(fo, b, 18, xp, yp)
+            d18 = row_pointer(fn, b, 18, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, nz - 1, has_force, k)
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d3q19_bgk_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d3q19_bgk((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+                d9[z] = o[9]
+                d10[z] = o[10]
+                d11[z] = o[11]
+                d12[z] = o[12]
+                d13[z] = o[13]
+                d14[z] = o[14]
+                d15[z] = o[15]
+                d16[z] = o[16]
+                d17[z] = o[17]
+                d18[z] = o[18]
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
@@ -1516,6 +1448,55 @@ def node_d3q19_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y
     fn[b, 18, x, y, z] = o[18]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d3q19_trt_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+    else:
+        for z in range(z0, z1):
+            o = cell_d3q19_trt((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -1534,9 +1515,6 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(1216, fo.dtype), 1216)
-        ob = carray(stack_buffer(1216, fo.dtype), 1216)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -1555,199 +1533,92 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, ym]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, x, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, x, yp]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xp, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xm, ym]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xm, y]
-            d8 = fn[b, 8, x, y]
-            s9 = fo[b, 9, xm, y]
-            d9 = fn[b, 9, x, y]
-            s10 = fo[b, 10, xm, yp]
-            d10 = fn[b, 10, x, y]
-            s11 = fo[b, 11, x, ym]
-            d11 = fn[b, 11, x, y]
-            s12 = fo[b, 12, x, ym]
-            d12 = fn[b, 12, x, y]
-            s13 = fo[b, 13, x, yp]
-            d13 = fn[b, 13, x, y]
-            s14 = fo[b, 14, x, yp]
-            d14 = fn[b, 14, x, y]
-            s15 = fo[b, 15, xp, ym]
-            d15 = fn[b, 15, x, y]
-            s16 = fo[b, 16, xp, y]
-            d16 = fn[b, 16, x, y]
-            s17 = fo[b, 17, xp, y]
-            d17 = fn[b, 17, x, y]
-            s18 = fo[b, 18, xp, yp]
-            d18 = fn[b, 18, x, y]
             fb = b if has_force else 0
             fxr = x if has_force else 0
             fyr = y if has_force else 0
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(0, nz, BLOCK):
-                nblk = min(BLOCK, nz - z0)
-                jlo = 1 if z0 == 0 else 0
-                jhi = nblk - 1 if z0 + nblk == nz else nblk
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[192 + j] = s3[z0 + j - 1]
-                if jlo == 1:
-                    ib[192 + 0] = s3[nz - 1]
-                for j in range(jhi):
-                    ib[256 + j] = s4[z0 + j + 1]
-                if jhi < nblk:
-                    ib[256 + jhi] = s4[0]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[512 + j] = s8[z0 + j - 1]
-                if jlo == 1:
-                    ib[512 + 0] = s8[nz - 1]
-                for j in range(jhi):
-                    ib[576 + j] = s9[z0 + j + 1]
-                if jhi < nblk:
-                    ib[576 + jhi] = s9[0]
-                for j in range(nblk):
-                    ib[640 + j] = s10[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[704 + j] = s11[z0 + j - 1]
-                if jlo == 1:
-                    ib[704 + 0] = s11[nz - 1]
-                for j in range(jhi):
-                    ib[768 + j] = s12[z0 + j + 1]
-                if jhi < nblk:
-                    ib[768 + jhi] = s12[0]
-                for j in range(jlo, nblk):
-                    ib[832 + j] = s13[z0 + j - 1]
-                if jlo == 1:
-                    ib[832 + 0] = s13[nz - 1]
-                for j in range(jhi):
-                    ib[896 + j] = s14[z0 + j + 1]
-                if jhi < nblk:
-                    ib[896 + jhi] = s14[0]
-                for j in range(nblk):
-                    ib[960 + j] = s15[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1024 + j] = s16[z0 + j - 1]
-                if jlo == 1:
-                    ib[1024 + 0] = s16[nz - 1]
-                for j in range(jhi):
-                    ib[1088 + j] = s17[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1088 + jhi] = s17[0]
-                for j in range(nblk):
-                    ib[1152 + j] = s18[z0 + j]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d3q19_trt_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                else:
-                    for j in range(nblk):
-                        o = cell_d3q19_trt((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
-                for j in range(nblk):
-                    d9[z0 + j] = ob[576 + j]
-                for j in range(nblk):
-                    d10[z0 + j] = ob[640 + j]
-                for j in range(nblk):
-                    d11[z0 + j] = ob[704 + j]
-                for j in range(nblk):
-                    d12[z0 + j] = ob[768 + j]
-                for j in range(nblk):
-                    d13[z0 + j] = ob[832 + j]
-                for j in range(nblk):
-                    d14[z0 + j] = ob[896 + j]
-                for j in range(nblk):
-                    d15[z0 + j] = ob[960 + j]
-                for j in range(nblk):
-                    d16[z0 + j] = ob[1024 + j]
-                for j in range(nblk):
-                    d17[z0 + j] = ob[1088 + j]
-                for j in range(nblk):
-                    d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, ym)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, x, yp)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xp, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xm, ym)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xm, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            s9 = row_pointer(fo, b, 9, xm, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            s10 = row_pointer(fo, b, 10, xm, yp)
+            d10 = row_pointer(fn, b, 10, x, y)
+            s11 = row_pointer(fo, b, 11, x, ym)
+            d11 = row_pointer(fn, b, 11, x, y)
+            s12 = row_pointer(fo, b, 12, x, ym)
+            d12 = row_pointer(fn, b, 12, x, y)
+            s13 = row_pointer(fo, b, 13, x, yp)
+            d13 = row_pointer(fn, b, 13, x, y)
+            s14 = row_pointer(fo, b, 14, x, yp)
+            d14 = row_pointer(fn, b, 14, x, y)
+            s15 = row_pointer(fo, b, 15, xp, ym)
+            d15 = row_pointer(fn, b, 15, x, y)
+            s16 = row_pointer(fo, b, 16, xp, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            s17 = row_pointer(fo, b, 17, xp, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            s18 = row_pointer(fo, b, 18, xp, yp)
+            d18 = row_pointer(fn, b, 18, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, nz - 1, has_force, k)
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d3q19_trt_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d3q19_trt((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+                d9[z] = o[9]
+                d10[z] = o[10]
+                d11[z] = o[11]
+                d12[z] = o[12]
+                d13[z] = o[13]
+                d14[z] = o[14]
+                d15[z] = o[15]
+                d16[z] = o[16]
+                d17[z] = o[17]
+                d18[z] = o[18]
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
@@ -1986,6 +1857,55 @@ def node_d3q19_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kin
     fn[b, 18, x, y, z] = o[18]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d3q19_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+    else:
+        for z in range(z0, z1):
+            o = cell_d3q19_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -2004,9 +1924,6 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(1216, fo.dtype), 1216)
-        ob = carray(stack_buffer(1216, fo.dtype), 1216)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -2025,199 +1942,92 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, ym]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, x, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, x, yp]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xp, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xm, ym]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xm, y]
-            d8 = fn[b, 8, x, y]
-            s9 = fo[b, 9, xm, y]
-            d9 = fn[b, 9, x, y]
-            s10 = fo[b, 10, xm, yp]
-            d10 = fn[b, 10, x, y]
-            s11 = fo[b, 11, x, ym]
-            d11 = fn[b, 11, x, y]
-            s12 = fo[b, 12, x, ym]
-            d12 = fn[b, 12, x, y]
-            s13 = fo[b, 13, x, yp]
-            d13 = fn[b, 13, x, y]
-            s14 = fo[b, 14, x, yp]
-            d14 = fn[b, 14, x, y]
-            s15 = fo[b, 15, xp, ym]
-            d15 = fn[b, 15, x, y]
-            s16 = fo[b, 16, xp, y]
-            d16 = fn[b, 16, x, y]
-            s17 = fo[b, 17, xp, y]
-            d17 = fn[b, 17, x, y]
-            s18 = fo[b, 18, xp, yp]
-            d18 = fn[b, 18, x, y]
             fb = b if has_force else 0
             fxr = x if has_force else 0
             fyr = y if has_force else 0
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(0, nz, BLOCK):
-                nblk = min(BLOCK, nz - z0)
-                jlo = 1 if z0 == 0 else 0
-                jhi = nblk - 1 if z0 + nblk == nz else nblk
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[192 + j] = s3[z0 + j - 1]
-                if jlo == 1:
-                    ib[192 + 0] = s3[nz - 1]
-                for j in range(jhi):
-                    ib[256 + j] = s4[z0 + j + 1]
-                if jhi < nblk:
-                    ib[256 + jhi] = s4[0]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[512 + j] = s8[z0 + j - 1]
-                if jlo == 1:
-                    ib[512 + 0] = s8[nz - 1]
-                for j in range(jhi):
-                    ib[576 + j] = s9[z0 + j + 1]
-                if jhi < nblk:
-                    ib[576 + jhi] = s9[0]
-                for j in range(nblk):
-                    ib[640 + j] = s10[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[704 + j] = s11[z0 + j - 1]
-                if jlo == 1:
-                    ib[704 + 0] = s11[nz - 1]
-                for j in range(jhi):
-                    ib[768 + j] = s12[z0 + j + 1]
-                if jhi < nblk:
-                    ib[768 + jhi] = s12[0]
-                for j in range(jlo, nblk):
-                    ib[832 + j] = s13[z0 + j - 1]
-                if jlo == 1:
-                    ib[832 + 0] = s13[nz - 1]
-                for j in range(jhi):
-                    ib[896 + j] = s14[z0 + j + 1]
-                if jhi < nblk:
-                    ib[896 + jhi] = s14[0]
-                for j in range(nblk):
-                    ib[960 + j] = s15[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1024 + j] = s16[z0 + j - 1]
-                if jlo == 1:
-                    ib[1024 + 0] = s16[nz - 1]
-                for j in range(jhi):
-                    ib[1088 + j] = s17[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1088 + jhi] = s17[0]
-                for j in range(nblk):
-                    ib[1152 + j] = s18[z0 + j]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d3q19_rbgk_smagorinsky_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                else:
-                    for j in range(nblk):
-                        o = cell_d3q19_rbgk_smagorinsky((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j],), k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
-                for j in range(nblk):
-                    d9[z0 + j] = ob[576 + j]
-                for j in range(nblk):
-                    d10[z0 + j] = ob[640 + j]
-                for j in range(nblk):
-                    d11[z0 + j] = ob[704 + j]
-                for j in range(nblk):
-                    d12[z0 + j] = ob[768 + j]
-                for j in range(nblk):
-                    d13[z0 + j] = ob[832 + j]
-                for j in range(nblk):
-                    d14[z0 + j] = ob[896 + j]
-                for j in range(nblk):
-                    d15[z0 + j] = ob[960 + j]
-                for j in range(nblk):
-                    d16[z0 + j] = ob[1024 + j]
-                for j in range(nblk):
-                    d17[z0 + j] = ob[1088 + j]
-                for j in range(nblk):
-                    d18[z0 + j] = ob[1152 + j]
             special = rowflag[b, x, y] != 0
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, ym)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, x, yp)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xp, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xm, ym)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xm, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            s9 = row_pointer(fo, b, 9, xm, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            s10 = row_pointer(fo, b, 10, xm, yp)
+            d10 = row_pointer(fn, b, 10, x, y)
+            s11 = row_pointer(fo, b, 11, x, ym)
+            d11 = row_pointer(fn, b, 11, x, y)
+            s12 = row_pointer(fo, b, 12, x, ym)
+            d12 = row_pointer(fn, b, 12, x, y)
+            s13 = row_pointer(fo, b, 13, x, yp)
+            d13 = row_pointer(fn, b, 13, x, y)
+            s14 = row_pointer(fo, b, 14, x, yp)
+            d14 = row_pointer(fn, b, 14, x, y)
+            s15 = row_pointer(fo, b, 15, xp, ym)
+            d15 = row_pointer(fn, b, 15, x, y)
+            s16 = row_pointer(fo, b, 16, xp, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            s17 = row_pointer(fo, b, 17, xp, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            s18 = row_pointer(fo, b, 18, xp, yp)
+            d18 = row_pointer(fn, b, 18, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, nz - 1, has_force, k)
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d3q19_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d3q19_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+                d9[z] = o[9]
+                d10[z] = o[10]
+                d11[z] = o[11]
+                d12[z] = o[12]
+                d13[z] = o[13]
+                d14[z] = o[14]
+                d15[z] = o[15]
+                d16[z] = o[16]
+                d17[z] = o[17]
+                d18[z] = o[18]
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
@@ -2500,6 +2310,71 @@ def node_d3q27_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y
     fn[b, 26, x, y, z] = o[26]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d3q27_bgk_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+            d19[z] = o[19]
+            d20[z] = o[20]
+            d21[z] = o[21]
+            d22[z] = o[22]
+            d23[z] = o[23]
+            d24[z] = o[24]
+            d25[z] = o[25]
+            d26[z] = o[26]
+    else:
+        for z in range(z0, z1):
+            o = cell_d3q27_bgk((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+            d19[z] = o[19]
+            d20[z] = o[20]
+            d21[z] = o[21]
+            d22[z] = o[22]
+            d23[z] = o[23]
+            d24[z] = o[24]
+            d25[z] = o[25]
+            d26[z] = o[26]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -2518,9 +2393,6 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(1728, fo.dtype), 1728)
-        ob = carray(stack_buffer(1728, fo.dtype), 1728)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -2539,279 +2411,116 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, ym]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, x, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, x, yp]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xp, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xm, ym]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xm, y]
-            d8 = fn[b, 8, x, y]
-            s9 = fo[b, 9, xm, y]
-            d9 = fn[b, 9, x, y]
-            s10 = fo[b, 10, xm, yp]
-            d10 = fn[b, 10, x, y]
-            s11 = fo[b, 11, x, ym]
-            d11 = fn[b, 11, x, y]
-            s12 = fo[b, 12, x, ym]
-            d12 = fn[b, 12, x, y]
-            s13 = fo[b, 13, x, yp]
-            d13 = fn[b, 13, x, y]
-            s14 = fo[b, 14, x, yp]
-            d14 = fn[b, 14, x, y]
-            s15 = fo[b, 15, xp, ym]
-            d15 = fn[b, 15, x, y]
-            s16 = fo[b, 16, xp, y]
-            d16 = fn[b, 16, x, y]
-            s17 = fo[b, 17, xp, y]
-            d17 = fn[b, 17, x, y]
-            s18 = fo[b, 18, xp, yp]
-            d18 = fn[b, 18, x, y]
-            s19 = fo[b, 19, xm, ym]
-            d19 = fn[b, 19, x, y]
-            s20 = fo[b, 20, xm, ym]
-            d20 = fn[b, 20, x, y]
-            s21 = fo[b, 21, xm, yp]
-            d21 = fn[b, 21, x, y]
-            s22 = fo[b, 22, xm, yp]
-            d22 = fn[b, 22, x, y]
-            s23 = fo[b, 23, xp, ym]
-            d23 = fn[b, 23, x, y]
-            s24 = fo[b, 24, xp, ym]
-            d24 = fn[b, 24, x, y]
-            s25 = fo[b, 25, xp, yp]
-            d25 = fn[b, 25, x, y]
-            s26 = fo[b, 26, xp, yp]
-            d26 = fn[b, 26, x, y]
             fb = b if has_force else 0
             fxr = x if has_force else 0
             fyr = y if has_force else 0
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(0, nz, BLOCK):
-                nblk = min(BLOCK, nz - z0)
-                jlo = 1 if z0 == 0 else 0
-                jhi = nblk - 1 if z0 + nblk == nz else nblk
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[192 + j] = s3[z0 + j - 1]
-                if jlo == 1:
-                    ib[192 + 0] = s3[nz - 1]
-                for j in range(jhi):
-                    ib[256 + j] = s4[z0 + j + 1]
-                if jhi < nblk:
-                    ib[256 + jhi] = s4[0]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[512 + j] = s8[z0 + j - 1]
-                if jlo == 1:
-                    ib[512 + 0] = s8[nz - 1]
-                for j in range(jhi):
-                    ib[576 + j] = s9[z0 + j + 1]
-                if jhi < nblk:
-                    ib[576 + jhi] = s9[0]
-                for j in range(nblk):
-                    ib[640 + j] = s10[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[704 + j] = s11[z0 + j - 1]
-                if jlo == 1:
-                    ib[704 + 0] = s11[nz - 1]
-                for j in range(jhi):
-                    ib[768 + j] = s12[z0 + j + 1]
-                if jhi < nblk:
-                    ib[768 + jhi] = s12[0]
-                for j in range(jlo, nblk):
-                    ib[832 + j] = s13[z0 + j - 1]
-                if jlo == 1:
-                    ib[832 + 0] = s13[nz - 1]
-                for j in range(jhi):
-                    ib[896 + j] = s14[z0 + j + 1]
-                if jhi < nblk:
-                    ib[896 + jhi] = s14[0]
-                for j in range(nblk):
-                    ib[960 + j] = s15[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1024 + j] = s16[z0 + j - 1]
-                if jlo == 1:
-                    ib[1024 + 0] = s16[nz - 1]
-                for j in range(jhi):
-                    ib[1088 + j] = s17[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1088 + jhi] = s17[0]
-                for j in range(nblk):
-                    ib[1152 + j] = s18[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1216 + j] = s19[z0 + j - 1]
-                if jlo == 1:
-                    ib[1216 + 0] = s19[nz - 1]
-                for j in range(jhi):
-                    ib[1280 + j] = s20[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1280 + jhi] = s20[0]
-                for j in range(jlo, nblk):
-                    ib[1344 + j] = s21[z0 + j - 1]
-                if jlo == 1:
-                    ib[1344 + 0] = s21[nz - 1]
-                for j in range(jhi):
-                    ib[1408 + j] = s22[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1408 + jhi] = s22[0]
-                for j in range(jlo, nblk):
-                    ib[1472 + j] = s23[z0 + j - 1]
-                if jlo == 1:
-                    ib[1472 + 0] = s23[nz - 1]
-                for j in range(jhi):
-                    ib[1536 + j] = s24[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1536 + jhi] = s24[0]
-                for j in range(jlo, nblk):
-                    ib[1600 + j] = s25[z0 + j - 1]
-                if jlo == 1:
-                    ib[1600 + 0] = s25[nz - 1]
-                for j in range(jhi):
-                    ib[1664 + j] = s26[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1664 + jhi] = s26[0]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d3q27_bgk_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                        ob[1216 + j] = o[19]
-                        ob[1280 + j] = o[20]
-                        ob[1344 + j] = o[21]
-                        ob[1408 + j] = o[22]
-                        ob[1472 + j] = o[23]
-                        ob[1536 + j] = o[24]
-                        ob[1600 + j] = o[25]
-                        ob[1664 + j] = o[26]
-                else:
-                    for j in range(nblk):
-                        o = cell_d3q27_bgk((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                        ob[1216 + j] = o[19]
-                        ob[1280 + j] = o[20]
-                        ob[1344 + j] = o[21]
-                        ob[1408 + j] = o[22]
-                        ob[1472 + j] = o[23]
-                        ob[1536 + j] = o[24]
-                        ob[1600 + j] = o[25]
-                        ob[1664 + j] = o[26]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
-                for j in range(nblk):
-                    d9[z0 + j] = ob[576 + j]
-                for j in range(nblk):
-                    d10[z0 + j] = ob[640 + j]
-                for j in range(nblk):
-                    d11[z0 + j] = ob[704 + j]
-                for j in range(nblk):
-                    d12[z0 + j] = ob[768 + j]
-                for j in range(nblk):
-                    d13[z0 + j] = ob[832 + j]
-                for j in range(nblk):
-                    d14[z0 + j] = ob[896 + j]
-                for j in range(nblk):
-                    d15[z0 + j] = ob[960 + j]
-                for j in range(nblk):
-                    d16[z0 + j] = ob[1024 + j]
-                for j in range(nblk):
-                    d17[z0 + j] = ob[1088 + j]
-                for j in range(nblk):
-                    d18[z0 + j] = ob[1152 + j]
-                for j in range(nblk):
-                    d19[z0 + j] = ob[1216 + j]
-                for j in range(nblk):
-                    d20[z0 + j] = ob[1280 + j]
-                for j in range(nblk):
-                    d21[z0 + j] = ob[1344 + j]
-                for j in range(nblk):
-                    d22[z0 + j] = ob[1408 + j]
-                for j in range(nblk):
-                    d23[z0 + j] = ob[1472 + j]
-                for j in range(nblk):
-                    d24[z0 + j] = ob[1536 + j]
-                for j in range(nblk):
-                    d25[z0 + j] = ob[1600 + j]
-                for j in range(nblk):
-                    d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, ym)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, x, yp)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xp, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xm, ym)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xm, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            s9 = row_pointer(fo, b, 9, xm, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            s10 = row_pointer(fo, b, 10, xm, yp)
+            d10 = row_pointer(fn, b, 10, x, y)
+            s11 = row_pointer(fo, b, 11, x, ym)
+            d11 = row_pointer(fn, b, 11, x, y)
+            s12 = row_pointer(fo, b, 12, x, ym)
+            d12 = row_pointer(fn, b, 12, x, y)
+            s13 = row_pointer(fo, b, 13, x, yp)
+            d13 = row_pointer(fn, b, 13, x, y)
+            s14 = row_pointer(fo, b, 14, x, yp)
+            d14 = row_pointer(fn, b, 14, x, y)
+            s15 = row_pointer(fo, b, 15, xp, ym)
+            d15 = row_pointer(fn, b, 15, x, y)
+            s16 = row_pointer(fo, b, 16, xp, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            s17 = row_pointer(fo, b, 17, xp, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            s18 = row_pointer(fo, b, 18, xp, yp)
+            d18 = row_pointer(fn, b, 18, x, y)
+            s19 = row_pointer(fo, b, 19, xm, ym)
+            d19 = row_pointer(fn, b, 19, x, y)
+            s20 = row_pointer(fo, b, 20, xm, ym)
+            d20 = row_pointer(fn, b, 20, x, y)
+            s21 = row_pointer(fo, b, 21, xm, yp)
+            d21 = row_pointer(fn, b, 21, x, y)
+            s22 = row_pointer(fo, b, 22, xm, yp)
+            d22 = row_pointer(fn, b, 22, x, y)
+            s23 = row_pointer(fo, b, 23, xp, ym)
+            d23 = row_pointer(fn, b, 23, x, y)
+            s24 = row_pointer(fo, b, 24, xp, ym)
+            d24 = row_pointer(fn, b, 24, x, y)
+            s25 = row_pointer(fo, b, 25, xp, yp)
+            d25 = row_pointer(fn, b, 25, x, y)
+            s26 = row_pointer(fo, b, 26, xp, yp)
+            d26 = row_pointer(fn, b, 26, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, nz - 1, has_force, k)
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d3q27_bgk_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d3q27_bgk((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+                d9[z] = o[9]
+                d10[z] = o[10]
+                d11[z] = o[11]
+                d12[z] = o[12]
+                d13[z] = o[13]
+                d14[z] = o[14]
+                d15[z] = o[15]
+                d16[z] = o[16]
+                d17[z] = o[17]
+                d18[z] = o[18]
+                d19[z] = o[19]
+                d20[z] = o[20]
+                d21[z] = o[21]
+                d22[z] = o[22]
+                d23[z] = o[23]
+                d24[z] = o[24]
+                d25[z] = o[25]
+                d26[z] = o[26]
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
@@ -3173,6 +2882,71 @@ def node_d3q27_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y
     fn[b, 26, x, y, z] = o[26]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d3q27_trt_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+            d19[z] = o[19]
+            d20[z] = o[20]
+            d21[z] = o[21]
+            d22[z] = o[22]
+            d23[z] = o[23]
+            d24[z] = o[24]
+            d25[z] = o[25]
+            d26[z] = o[26]
+    else:
+        for z in range(z0, z1):
+            o = cell_d3q27_trt((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+            d19[z] = o[19]
+            d20[z] = o[20]
+            d21[z] = o[21]
+            d22[z] = o[22]
+            d23[z] = o[23]
+            d24[z] = o[24]
+            d25[z] = o[25]
+            d26[z] = o[26]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -3191,9 +2965,6 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(1728, fo.dtype), 1728)
-        ob = carray(stack_buffer(1728, fo.dtype), 1728)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -3212,279 +2983,116 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, ym]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, x, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, x, yp]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xp, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xm, ym]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xm, y]
-            d8 = fn[b, 8, x, y]
-            s9 = fo[b, 9, xm, y]
-            d9 = fn[b, 9, x, y]
-            s10 = fo[b, 10, xm, yp]
-            d10 = fn[b, 10, x, y]
-            s11 = fo[b, 11, x, ym]
-            d11 = fn[b, 11, x, y]
-            s12 = fo[b, 12, x, ym]
-            d12 = fn[b, 12, x, y]
-            s13 = fo[b, 13, x, yp]
-            d13 = fn[b, 13, x, y]
-            s14 = fo[b, 14, x, yp]
-            d14 = fn[b, 14, x, y]
-            s15 = fo[b, 15, xp, ym]
-            d15 = fn[b, 15, x, y]
-            s16 = fo[b, 16, xp, y]
-            d16 = fn[b, 16, x, y]
-            s17 = fo[b, 17, xp, y]
-            d17 = fn[b, 17, x, y]
-            s18 = fo[b, 18, xp, yp]
-            d18 = fn[b, 18, x, y]
-            s19 = fo[b, 19, xm, ym]
-            d19 = fn[b, 19, x, y]
-            s20 = fo[b, 20, xm, ym]
-            d20 = fn[b, 20, x, y]
-            s21 = fo[b, 21, xm, yp]
-            d21 = fn[b, 21, x, y]
-            s22 = fo[b, 22, xm, yp]
-            d22 = fn[b, 22, x, y]
-            s23 = fo[b, 23, xp, ym]
-            d23 = fn[b, 23, x, y]
-            s24 = fo[b, 24, xp, ym]
-            d24 = fn[b, 24, x, y]
-            s25 = fo[b, 25, xp, yp]
-            d25 = fn[b, 25, x, y]
-            s26 = fo[b, 26, xp, yp]
-            d26 = fn[b, 26, x, y]
             fb = b if has_force else 0
             fxr = x if has_force else 0
             fyr = y if has_force else 0
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(0, nz, BLOCK):
-                nblk = min(BLOCK, nz - z0)
-                jlo = 1 if z0 == 0 else 0
-                jhi = nblk - 1 if z0 + nblk == nz else nblk
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[192 + j] = s3[z0 + j - 1]
-                if jlo == 1:
-                    ib[192 + 0] = s3[nz - 1]
-                for j in range(jhi):
-                    ib[256 + j] = s4[z0 + j + 1]
-                if jhi < nblk:
-                    ib[256 + jhi] = s4[0]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[512 + j] = s8[z0 + j - 1]
-                if jlo == 1:
-                    ib[512 + 0] = s8[nz - 1]
-                for j in range(jhi):
-                    ib[576 + j] = s9[z0 + j + 1]
-                if jhi < nblk:
-                    ib[576 + jhi] = s9[0]
-                for j in range(nblk):
-                    ib[640 + j] = s10[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[704 + j] = s11[z0 + j - 1]
-                if jlo == 1:
-                    ib[704 + 0] = s11[nz - 1]
-                for j in range(jhi):
-                    ib[768 + j] = s12[z0 + j + 1]
-                if jhi < nblk:
-                    ib[768 + jhi] = s12[0]
-                for j in range(jlo, nblk):
-                    ib[832 + j] = s13[z0 + j - 1]
-                if jlo == 1:
-                    ib[832 + 0] = s13[nz - 1]
-                for j in range(jhi):
-                    ib[896 + j] = s14[z0 + j + 1]
-                if jhi < nblk:
-                    ib[896 + jhi] = s14[0]
-                for j in range(nblk):
-                    ib[960 + j] = s15[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1024 + j] = s16[z0 + j - 1]
-                if jlo == 1:
-                    ib[1024 + 0] = s16[nz - 1]
-                for j in range(jhi):
-                    ib[1088 + j] = s17[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1088 + jhi] = s17[0]
-                for j in range(nblk):
-                    ib[1152 + j] = s18[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1216 + j] = s19[z0 + j - 1]
-                if jlo == 1:
-                    ib[1216 + 0] = s19[nz - 1]
-                for j in range(jhi):
-                    ib[1280 + j] = s20[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1280 + jhi] = s20[0]
-                for j in range(jlo, nblk):
-                    ib[1344 + j] = s21[z0 + j - 1]
-                if jlo == 1:
-                    ib[1344 + 0] = s21[nz - 1]
-                for j in range(jhi):
-                    ib[1408 + j] = s22[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1408 + jhi] = s22[0]
-                for j in range(jlo, nblk):
-                    ib[1472 + j] = s23[z0 + j - 1]
-                if jlo == 1:
-                    ib[1472 + 0] = s23[nz - 1]
-                for j in range(jhi):
-                    ib[1536 + j] = s24[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1536 + jhi] = s24[0]
-                for j in range(jlo, nblk):
-                    ib[1600 + j] = s25[z0 + j - 1]
-                if jlo == 1:
-                    ib[1600 + 0] = s25[nz - 1]
-                for j in range(jhi):
-                    ib[1664 + j] = s26[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1664 + jhi] = s26[0]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d3q27_trt_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                        ob[1216 + j] = o[19]
-                        ob[1280 + j] = o[20]
-                        ob[1344 + j] = o[21]
-                        ob[1408 + j] = o[22]
-                        ob[1472 + j] = o[23]
-                        ob[1536 + j] = o[24]
-                        ob[1600 + j] = o[25]
-                        ob[1664 + j] = o[26]
-                else:
-                    for j in range(nblk):
-                        o = cell_d3q27_trt((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                        ob[1216 + j] = o[19]
-                        ob[1280 + j] = o[20]
-                        ob[1344 + j] = o[21]
-                        ob[1408 + j] = o[22]
-                        ob[1472 + j] = o[23]
-                        ob[1536 + j] = o[24]
-                        ob[1600 + j] = o[25]
-                        ob[1664 + j] = o[26]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
-                for j in range(nblk):
-                    d9[z0 + j] = ob[576 + j]
-                for j in range(nblk):
-                    d10[z0 + j] = ob[640 + j]
-                for j in range(nblk):
-                    d11[z0 + j] = ob[704 + j]
-                for j in range(nblk):
-                    d12[z0 + j] = ob[768 + j]
-                for j in range(nblk):
-                    d13[z0 + j] = ob[832 + j]
-                for j in range(nblk):
-                    d14[z0 + j] = ob[896 + j]
-                for j in range(nblk):
-                    d15[z0 + j] = ob[960 + j]
-                for j in range(nblk):
-                    d16[z0 + j] = ob[1024 + j]
-                for j in range(nblk):
-                    d17[z0 + j] = ob[1088 + j]
-                for j in range(nblk):
-                    d18[z0 + j] = ob[1152 + j]
-                for j in range(nblk):
-                    d19[z0 + j] = ob[1216 + j]
-                for j in range(nblk):
-                    d20[z0 + j] = ob[1280 + j]
-                for j in range(nblk):
-                    d21[z0 + j] = ob[1344 + j]
-                for j in range(nblk):
-                    d22[z0 + j] = ob[1408 + j]
-                for j in range(nblk):
-                    d23[z0 + j] = ob[1472 + j]
-                for j in range(nblk):
-                    d24[z0 + j] = ob[1536 + j]
-                for j in range(nblk):
-                    d25[z0 + j] = ob[1600 + j]
-                for j in range(nblk):
-                    d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, ym)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, x, yp)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xp, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xm, ym)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xm, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            s9 = row_pointer(fo, b, 9, xm, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            s10 = row_pointer(fo, b, 10, xm, yp)
+            d10 = row_pointer(fn, b, 10, x, y)
+            s11 = row_pointer(fo, b, 11, x, ym)
+            d11 = row_pointer(fn, b, 11, x, y)
+            s12 = row_pointer(fo, b, 12, x, ym)
+            d12 = row_pointer(fn, b, 12, x, y)
+            s13 = row_pointer(fo, b, 13, x, yp)
+            d13 = row_pointer(fn, b, 13, x, y)
+            s14 = row_pointer(fo, b, 14, x, yp)
+            d14 = row_pointer(fn, b, 14, x, y)
+            s15 = row_pointer(fo, b, 15, xp, ym)
+            d15 = row_pointer(fn, b, 15, x, y)
+            s16 = row_pointer(fo, b, 16, xp, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            s17 = row_pointer(fo, b, 17, xp, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            s18 = row_pointer(fo, b, 18, xp, yp)
+            d18 = row_pointer(fn, b, 18, x, y)
+            s19 = row_pointer(fo, b, 19, xm, ym)
+            d19 = row_pointer(fn, b, 19, x, y)
+            s20 = row_pointer(fo, b, 20, xm, ym)
+            d20 = row_pointer(fn, b, 20, x, y)
+            s21 = row_pointer(fo, b, 21, xm, yp)
+            d21 = row_pointer(fn, b, 21, x, y)
+            s22 = row_pointer(fo, b, 22, xm, yp)
+            d22 = row_pointer(fn, b, 22, x, y)
+            s23 = row_pointer(fo, b, 23, xp, ym)
+            d23 = row_pointer(fn, b, 23, x, y)
+            s24 = row_pointer(fo, b, 24, xp, ym)
+            d24 = row_pointer(fn, b, 24, x, y)
+            s25 = row_pointer(fo, b, 25, xp, yp)
+            d25 = row_pointer(fn, b, 25, x, y)
+            s26 = row_pointer(fo, b, 26, xp, yp)
+            d26 = row_pointer(fn, b, 26, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, nz - 1, has_force, k)
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d3q27_trt_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d3q27_trt((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+                d9[z] = o[9]
+                d10[z] = o[10]
+                d11[z] = o[11]
+                d12[z] = o[12]
+                d13[z] = o[13]
+                d14[z] = o[14]
+                d15[z] = o[15]
+                d16[z] = o[16]
+                d17[z] = o[17]
+                d18[z] = o[18]
+                d19[z] = o[19]
+                d20[z] = o[20]
+                d21[z] = o[21]
+                d22[z] = o[22]
+                d23[z] = o[23]
+                d24[z] = o[24]
+                d25[z] = o[25]
+                d26[z] = o[26]
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
@@ -3787,6 +3395,71 @@ def node_d3q27_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kin
     fn[b, 26, x, y, z] = o[26]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d3q27_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+            d19[z] = o[19]
+            d20[z] = o[20]
+            d21[z] = o[21]
+            d22[z] = o[22]
+            d23[z] = o[23]
+            d24[z] = o[24]
+            d25[z] = o[25]
+            d26[z] = o[26]
+    else:
+        for z in range(z0, z1):
+            o = cell_d3q27_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+            d9[z] = o[9]
+            d10[z] = o[10]
+            d11[z] = o[11]
+            d12[z] = o[12]
+            d13[z] = o[13]
+            d14[z] = o[14]
+            d15[z] = o[15]
+            d16[z] = o[16]
+            d17[z] = o[17]
+            d18[z] = o[18]
+            d19[z] = o[19]
+            d20[z] = o[20]
+            d21[z] = o[21]
+            d22[z] = o[22]
+            d23[z] = o[23]
+            d24[z] = o[24]
+            d25[z] = o[25]
+            d26[z] = o[26]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
         force, has_force, ci, cf, w, opp, prm, nchunks):
@@ -3805,9 +3478,6 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
     nrows = nb * nx * ny
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
-        ib = carray(stack_buffer(1728, fo.dtype), 1728)
-        ob = carray(stack_buffer(1728, fo.dtype), 1728)
-        gb = carray(stack_buffer(192, fo.dtype), 192)
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -3826,279 +3496,116 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             yp = y + 1
             if yp >= ny:
                 yp = 0 if py else ny - 1
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, ym]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, x, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, x, yp]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xp, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xm, ym]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xm, y]
-            d8 = fn[b, 8, x, y]
-            s9 = fo[b, 9, xm, y]
-            d9 = fn[b, 9, x, y]
-            s10 = fo[b, 10, xm, yp]
-            d10 = fn[b, 10, x, y]
-            s11 = fo[b, 11, x, ym]
-            d11 = fn[b, 11, x, y]
-            s12 = fo[b, 12, x, ym]
-            d12 = fn[b, 12, x, y]
-            s13 = fo[b, 13, x, yp]
-            d13 = fn[b, 13, x, y]
-            s14 = fo[b, 14, x, yp]
-            d14 = fn[b, 14, x, y]
-            s15 = fo[b, 15, xp, ym]
-            d15 = fn[b, 15, x, y]
-            s16 = fo[b, 16, xp, y]
-            d16 = fn[b, 16, x, y]
-            s17 = fo[b, 17, xp, y]
-            d17 = fn[b, 17, x, y]
-            s18 = fo[b, 18, xp, yp]
-            d18 = fn[b, 18, x, y]
-            s19 = fo[b, 19, xm, ym]
-            d19 = fn[b, 19, x, y]
-            s20 = fo[b, 20, xm, ym]
-            d20 = fn[b, 20, x, y]
-            s21 = fo[b, 21, xm, yp]
-            d21 = fn[b, 21, x, y]
-            s22 = fo[b, 22, xm, yp]
-            d22 = fn[b, 22, x, y]
-            s23 = fo[b, 23, xp, ym]
-            d23 = fn[b, 23, x, y]
-            s24 = fo[b, 24, xp, ym]
-            d24 = fn[b, 24, x, y]
-            s25 = fo[b, 25, xp, yp]
-            d25 = fn[b, 25, x, y]
-            s26 = fo[b, 26, xp, yp]
-            d26 = fn[b, 26, x, y]
             fb = b if has_force else 0
             fxr = x if has_force else 0
             fyr = y if has_force else 0
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            for z0 in range(0, nz, BLOCK):
-                nblk = min(BLOCK, nz - z0)
-                jlo = 1 if z0 == 0 else 0
-                jhi = nblk - 1 if z0 + nblk == nz else nblk
-                for j in range(nblk):
-                    ib[j] = s0[z0 + j]
-                for j in range(nblk):
-                    ib[64 + j] = s1[z0 + j]
-                for j in range(nblk):
-                    ib[128 + j] = s2[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[192 + j] = s3[z0 + j - 1]
-                if jlo == 1:
-                    ib[192 + 0] = s3[nz - 1]
-                for j in range(jhi):
-                    ib[256 + j] = s4[z0 + j + 1]
-                if jhi < nblk:
-                    ib[256 + jhi] = s4[0]
-                for j in range(nblk):
-                    ib[320 + j] = s5[z0 + j]
-                for j in range(nblk):
-                    ib[384 + j] = s6[z0 + j]
-                for j in range(nblk):
-                    ib[448 + j] = s7[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[512 + j] = s8[z0 + j - 1]
-                if jlo == 1:
-                    ib[512 + 0] = s8[nz - 1]
-                for j in range(jhi):
-                    ib[576 + j] = s9[z0 + j + 1]
-                if jhi < nblk:
-                    ib[576 + jhi] = s9[0]
-                for j in range(nblk):
-                    ib[640 + j] = s10[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[704 + j] = s11[z0 + j - 1]
-                if jlo == 1:
-                    ib[704 + 0] = s11[nz - 1]
-                for j in range(jhi):
-                    ib[768 + j] = s12[z0 + j + 1]
-                if jhi < nblk:
-                    ib[768 + jhi] = s12[0]
-                for j in range(jlo, nblk):
-                    ib[832 + j] = s13[z0 + j - 1]
-                if jlo == 1:
-                    ib[832 + 0] = s13[nz - 1]
-                for j in range(jhi):
-                    ib[896 + j] = s14[z0 + j + 1]
-                if jhi < nblk:
-                    ib[896 + jhi] = s14[0]
-                for j in range(nblk):
-                    ib[960 + j] = s15[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1024 + j] = s16[z0 + j - 1]
-                if jlo == 1:
-                    ib[1024 + 0] = s16[nz - 1]
-                for j in range(jhi):
-                    ib[1088 + j] = s17[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1088 + jhi] = s17[0]
-                for j in range(nblk):
-                    ib[1152 + j] = s18[z0 + j]
-                for j in range(jlo, nblk):
-                    ib[1216 + j] = s19[z0 + j - 1]
-                if jlo == 1:
-                    ib[1216 + 0] = s19[nz - 1]
-                for j in range(jhi):
-                    ib[1280 + j] = s20[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1280 + jhi] = s20[0]
-                for j in range(jlo, nblk):
-                    ib[1344 + j] = s21[z0 + j - 1]
-                if jlo == 1:
-                    ib[1344 + 0] = s21[nz - 1]
-                for j in range(jhi):
-                    ib[1408 + j] = s22[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1408 + jhi] = s22[0]
-                for j in range(jlo, nblk):
-                    ib[1472 + j] = s23[z0 + j - 1]
-                if jlo == 1:
-                    ib[1472 + 0] = s23[nz - 1]
-                for j in range(jhi):
-                    ib[1536 + j] = s24[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1536 + jhi] = s24[0]
-                for j in range(jlo, nblk):
-                    ib[1600 + j] = s25[z0 + j - 1]
-                if jlo == 1:
-                    ib[1600 + 0] = s25[nz - 1]
-                for j in range(jhi):
-                    ib[1664 + j] = s26[z0 + j + 1]
-                if jhi < nblk:
-                    ib[1664 + jhi] = s26[0]
-                if has_force:
-                    for j in range(nblk):
-                        gb[j] = g0[z0 + j]
-                        gb[64 + j] = g1[z0 + j]
-                        gb[128 + j] = g2[z0 + j]
-                    for j in range(nblk):
-                        o = cell_d3q27_rbgk_smagorinsky_f((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), gb[j], gb[64 + j], gb[128 + j], k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                        ob[1216 + j] = o[19]
-                        ob[1280 + j] = o[20]
-                        ob[1344 + j] = o[21]
-                        ob[1408 + j] = o[22]
-                        ob[1472 + j] = o[23]
-                        ob[1536 + j] = o[24]
-                        ob[1600 + j] = o[25]
-                        ob[1664 + j] = o[26]
-                else:
-                    for j in range(nblk):
-                        o = cell_d3q27_rbgk_smagorinsky((ib[j], ib[64 + j], ib[128 + j], ib[192 + j], ib[256 + j], ib[320 + j], ib[384 + j], ib[448 + j], ib[512 + j], ib[576 + j], ib[640 + j], ib[704 + j], ib[768 + j], ib[832 + j], ib[896 + j], ib[960 + j], ib[1024 + j], ib[1088 + j], ib[1152 + j], ib[1216 + j], ib[1280 + j], ib[1344 + j], ib[1408 + j], ib[1472 + j], ib[1536 + j], ib[1600 + j], ib[1664 + j],), k)
-                        ob[0 + j] = o[0]
-                        ob[64 + j] = o[1]
-                        ob[128 + j] = o[2]
-                        ob[192 + j] = o[3]
-                        ob[256 + j] = o[4]
-                        ob[320 + j] = o[5]
-                        ob[384 + j] = o[6]
-                        ob[448 + j] = o[7]
-                        ob[512 + j] = o[8]
-                        ob[576 + j] = o[9]
-                        ob[640 + j] = o[10]
-                        ob[704 + j] = o[11]
-                        ob[768 + j] = o[12]
-                        ob[832 + j] = o[13]
-                        ob[896 + j] = o[14]
-                        ob[960 + j] = o[15]
-                        ob[1024 + j] = o[16]
-                        ob[1088 + j] = o[17]
-                        ob[1152 + j] = o[18]
-                        ob[1216 + j] = o[19]
-                        ob[1280 + j] = o[20]
-                        ob[1344 + j] = o[21]
-                        ob[1408 + j] = o[22]
-                        ob[1472 + j] = o[23]
-                        ob[1536 + j] = o[24]
-                        ob[1600 + j] = o[25]
-                        ob[1664 + j] = o[26]
-                for j in range(nblk):
-                    d0[z0 + j] = ob[0 + j]
-                for j in range(nblk):
-                    d1[z0 + j] = ob[64 + j]
-                for j in range(nblk):
-                    d2[z0 + j] = ob[128 + j]
-                for j in range(nblk):
-                    d3[z0 + j] = ob[192 + j]
-                for j in range(nblk):
-                    d4[z0 + j] = ob[256 + j]
-                for j in range(nblk):
-                    d5[z0 + j] = ob[320 + j]
-                for j in range(nblk):
-                    d6[z0 + j] = ob[384 + j]
-                for j in range(nblk):
-                    d7[z0 + j] = ob[448 + j]
-                for j in range(nblk):
-                    d8[z0 + j] = ob[512 + j]
-                for j in range(nblk):
-                    d9[z0 + j] = ob[576 + j]
-                for j in range(nblk):
-                    d10[z0 + j] = ob[640 + j]
-                for j in range(nblk):
-                    d11[z0 + j] = ob[704 + j]
-                for j in range(nblk):
-                    d12[z0 + j] = ob[768 + j]
-                for j in range(nblk):
-                    d13[z0 + j] = ob[832 + j]
-                for j in range(nblk):
-                    d14[z0 + j] = ob[896 + j]
-                for j in range(nblk):
-                    d15[z0 + j] = ob[960 + j]
-                for j in range(nblk):
-                    d16[z0 + j] = ob[1024 + j]
-                for j in range(nblk):
-                    d17[z0 + j] = ob[1088 + j]
-                for j in range(nblk):
-                    d18[z0 + j] = ob[1152 + j]
-                for j in range(nblk):
-                    d19[z0 + j] = ob[1216 + j]
-                for j in range(nblk):
-                    d20[z0 + j] = ob[1280 + j]
-                for j in range(nblk):
-                    d21[z0 + j] = ob[1344 + j]
-                for j in range(nblk):
-                    d22[z0 + j] = ob[1408 + j]
-                for j in range(nblk):
-                    d23[z0 + j] = ob[1472 + j]
-                for j in range(nblk):
-                    d24[z0 + j] = ob[1536 + j]
-                for j in range(nblk):
-                    d25[z0 + j] = ob[1600 + j]
-                for j in range(nblk):
-                    d26[z0 + j] = ob[1664 + j]
             special = rowflag[b, x, y] != 0
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, ym)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, x, yp)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xp, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xm, ym)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xm, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            s9 = row_pointer(fo, b, 9, xm, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            s10 = row_pointer(fo, b, 10, xm, yp)
+            d10 = row_pointer(fn, b, 10, x, y)
+            s11 = row_pointer(fo, b, 11, x, ym)
+            d11 = row_pointer(fn, b, 11, x, y)
+            s12 = row_pointer(fo, b, 12, x, ym)
+            d12 = row_pointer(fn, b, 12, x, y)
+            s13 = row_pointer(fo, b, 13, x, yp)
+            d13 = row_pointer(fn, b, 13, x, y)
+            s14 = row_pointer(fo, b, 14, x, yp)
+            d14 = row_pointer(fn, b, 14, x, y)
+            s15 = row_pointer(fo, b, 15, xp, ym)
+            d15 = row_pointer(fn, b, 15, x, y)
+            s16 = row_pointer(fo, b, 16, xp, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            s17 = row_pointer(fo, b, 17, xp, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            s18 = row_pointer(fo, b, 18, xp, yp)
+            d18 = row_pointer(fn, b, 18, x, y)
+            s19 = row_pointer(fo, b, 19, xm, ym)
+            d19 = row_pointer(fn, b, 19, x, y)
+            s20 = row_pointer(fo, b, 20, xm, ym)
+            d20 = row_pointer(fn, b, 20, x, y)
+            s21 = row_pointer(fo, b, 21, xm, yp)
+            d21 = row_pointer(fn, b, 21, x, y)
+            s22 = row_pointer(fo, b, 22, xm, yp)
+            d22 = row_pointer(fn, b, 22, x, y)
+            s23 = row_pointer(fo, b, 23, xp, ym)
+            d23 = row_pointer(fn, b, 23, x, y)
+            s24 = row_pointer(fo, b, 24, xp, ym)
+            d24 = row_pointer(fn, b, 24, x, y)
+            s25 = row_pointer(fo, b, 25, xp, yp)
+            d25 = row_pointer(fn, b, 25, x, y)
+            s26 = row_pointer(fo, b, 26, xp, yp)
+            d26 = row_pointer(fn, b, 26, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, nz - 1, has_force, k)
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d3q27_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d3q27_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+                d9[z] = o[9]
+                d10[z] = o[10]
+                d11[z] = o[11]
+                d12[z] = o[12]
+                d13[z] = o[13]
+                d14[z] = o[14]
+                d15[z] = o[15]
+                d16[z] = o[16]
+                d17[z] = o[17]
+                d18[z] = o[18]
+                d19[z] = o[19]
+                d20[z] = o[20]
+                d21[z] = o[21]
+                d22[z] = o[22]
+                d23[z] = o[23]
+                d24[z] = o[24]
+                d25[z] = o[25]
+                d26[z] = o[26]
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
