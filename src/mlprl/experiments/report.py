@@ -270,7 +270,8 @@ def time_to_reference(
             if hit is not None:
                 row.update(step=c["steps"][hit], wall_s=c["wall_s"][hit],
                            lattice_updates=c["lattice_updates"][hit],
-                           saving=1.0 - c["wall_s"][hit] / t_ref if t_ref > 0 else None)
+                           saving=1.0 - c["wall_s"][hit] / t_ref
+                           if t_ref > 0 and label != reference else None)
                 saving = "-" if row["saving"] is None else f"{100 * row['saving']:.1f}%"
                 lines.append(f"| {label} | {rec.path.name} | {row['step']} | {row['wall_s']:.1f} | "
                              f"{row['lattice_updates']:.3e} | {saving} | {best:.3f} |")
@@ -348,9 +349,13 @@ def write_report(
         f"- Environment: {records[0].info['env_id']}, ladder `{records[0].info['ladder']}` levels "
         f"{records[0].info['ladder_levels']} (per-level `gymnasium.make` arguments in each run.json)",
         f"- Evaluation: suite `{suite}` ({n_tasks} tasks), deterministic policy, at {level_label}; "
-        "stable = attitude error within "
-        f"{records[0].config.eval.stable_tolerance_deg:g}°, success = stable for at least "
-        f"{records[0].config.eval.success_consecutive_steps} consecutive control steps.",
+        + (
+            "stable = attitude error within "
+            f"{records[0].config.eval.stable_tolerance_deg:g}°, success = stable for at least "
+            f"{records[0].config.eval.success_consecutive_steps} consecutive control steps."
+            if any("stable_steps" in t for t in ev0["policies"]["final"]["tasks"])
+            else "success as the environment reports it (`info[\"success\"]`)."
+        ),
         "- Training time: wall seconds of training on the machine above (evaluation and checkpoints "
         "excluded) and lattice-node updates spent (machine independent).",
         "- Several seeds of one method: mean ± half width of the 95% Student-t interval of the mean.",
