@@ -230,7 +230,9 @@ def curve_data(rec: RunRecord) -> dict[str, Any]:
 
 
 def time_to_reference(
-    groups: dict[str, list[RunRecord]], reference: str = "sac"
+    groups: dict[str, list[RunRecord]],
+    reference: str = "sac",
+    curves: dict[Path, dict[str, Any]] | None = None,
 ) -> tuple[list[str], list[dict[str, Any]]]:
     """Training time each run needs to reach the reference method's final return.
 
@@ -240,11 +242,16 @@ def time_to_reference(
     value >= R* gives its training wall time and lattice updates; the saving is
     ``1 - t / t_ref`` with ``t_ref`` the reference group's mean wall time at its last evaluation
     (the paper's training-time saving). Empty when there is no reference group or no curve.
+    ``curves``: :func:`curve_data` per run folder, if already read.
     """
     ref = groups.get(reference)
     if not ref:
         return [], []
-    ref_curves = [curve_data(r) for r in ref]
+    curves = {} if curves is None else curves
+    for rec in (r for recs in groups.values() for r in recs):
+        if rec.path not in curves:
+            curves[rec.path] = curve_data(rec)
+    ref_curves = [curves[r.path] for r in ref]
     ref_curves = [c for c in ref_curves if c["reward"]]
     if not ref_curves:
         return [], []
@@ -262,7 +269,7 @@ def time_to_reference(
     rows = []
     for label, recs in groups.items():
         for rec in recs:
-            c = curve_data(rec)
+            c = curves[rec.path]
             hit = next((i for i, v in enumerate(c["reward"]) if v >= target), None)
             best = max(c["reward"]) if c["reward"] else float("nan")
             row = {"group": label, "run": rec.path.name, "target": target, "reference_wall_s": t_ref,
@@ -316,12 +323,13 @@ def write_report(
     t2, t2_rows = table_ii(groups)
     t3, t3_rows = table_iii(groups)
     ct, ct_rows = cost_table(groups)
-    tr, tr_rows = time_to_reference(groups)
+    curves = {r.path: curve_data(r) for r in records}
+    tr, tr_rows = time_to_reference(groups, curves=curves)
     tasks, task_data = _task_groups(groups)
     figures = {}
     if tasks and task_data:
         figures["fig3"] = task_bars(tasks, task_data, out / "fig3_tasks.png").name
-    figures["fig4"] = training_curves([curve_data(r) for r in records], out / "fig4_curves.png").name
+    figures["fig4"] = training_curves([curves[r.path] for r in records], out / "fig4_curves.png").name
     if ct_rows:
         figures["cost"] = cost_split_bars(ct_rows, out / "cost_split.png").name
     snap_note = ""

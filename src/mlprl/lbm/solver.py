@@ -701,19 +701,9 @@ class LBM:
         if center.shape != (d,):
             raise ValueError(f"center_lu must have shape ({d},), got {center.shape}")
         c3 = np.array([center[0], 0.0, center[1]]) if d == 2 else center
-        if self._backend is not None:
-            fprev = self._backend.previous_region(starts, sizes) if self._has_prev else None
-            self._backend.download_f(self._f)
-        if self._has_prev and self._backend is None:
-            fprev = self._g
-        elif not self._has_prev:
-            fprev = self._f
-        nb = self._nb
-        force = np.zeros((nb, 3))
-        moment = np.zeros((nb, 3, 3))
-        kc.momentum_exchange(fprev, self._ntype, self._usolid, m3, starts[0], starts[1],
-                             starts[2], c3, self._face_kind, self._c3, self._cf, self._w,
-                             self._opp, float(self._prm[P_K6]), force, moment)
+        force = np.zeros((self._nb, 3))
+        moment = np.zeros((self._nb, 3, 3))
+        self._momentum_exchange_region_fast(m3, starts, c3, force, moment)
         if d == 2:
             f_out = force[:, [0, 2]]
             t_out = moment[:, 0, 2] - moment[:, 2, 0]
