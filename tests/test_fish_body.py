@@ -144,3 +144,54 @@ def test_virtual_masses_enter_inertia(skeleton):
     np.testing.assert_allclose(
         np.sort(m1.body_inertia[k + 1]), np.sort(np.linalg.eigvalsh(inertia)), rtol=1e-9
     )
+
+
+def test_retracted_markers_move_inward_by_the_distance(skeleton):
+    """``retract_markers`` (Breugem 2012): each ring marker moves inward by the retraction
+    distance d (exact on a circle; on these ellipses within 10 % of d, since the normal offset
+    of an ellipse is not an ellipse), or stops at a quarter of the semi-axis on thin sections;
+    the total area shrinks (areas follow the retracted perimeter); cap markers move forward by
+    d; the set stays mirror-symmetric (exact)."""
+    from mlprl.envs.fish.coupling import RETRACTION_MIN_FRACTION, retract_markers
+
+    base = surface_markers(skeleton, 0.02)
+    d = 0.01
+    moved = retract_markers(base, skeleton, d)
+    assert moved.count == base.count
+    shift = np.linalg.norm(base.local_pos_m - moved.local_pos_m, axis=1)
+    s = skeleton.link_start_m[base.link_index] - base.local_pos_m[:, 0]
+    a, b = section_semi_axes(skeleton, np.clip(s, 0, skeleton.body_length_m))
+    cap = (base.link_index == 5) & np.isclose(base.local_pos_m[:, 0], -skeleton.links[5].length_m)
+    free = ~cap & (a - d > RETRACTION_MIN_FRACTION * a) & (b - d > RETRACTION_MIN_FRACTION * b)
+    assert free.sum() > 20 and cap.sum() > 0
+    np.testing.assert_allclose(shift[free], d, rtol=0.1)
+    np.testing.assert_allclose(np.hypot(base.local_pos_m[free, 1] / a[free],
+                                        base.local_pos_m[free, 2] / b[free]), 1.0, atol=1e-9)
+    np.testing.assert_allclose(moved.local_pos_m[cap, 0], base.local_pos_m[cap, 0] + d, atol=1e-15)
+    assert np.all(np.hypot(moved.local_pos_m[:, 1], moved.local_pos_m[:, 2])
+                  <= np.hypot(base.local_pos_m[:, 1], base.local_pos_m[:, 2]) + 1e-15)
+    assert moved.area_m2.sum() < base.area_m2.sum()
+    mirrored = moved.local_pos_m * np.array([1.0, -1.0, 1.0])
+    gap = np.linalg.norm(mirrored[:, None, :] - moved.local_pos_m[None, :, :], axis=2)
+    assert gap.min(axis=1).max() < 1e-12
+    assert retract_markers(base, skeleton, 0.0) is base
+    with pytest.raises(ValueError, match="distance_m"):
+        retract_markers(base, skeleton, -0.01)
+
+
+def test_interior_fluid_mass_is_the_displaced_water(skeleton):
+    """The interior-fluid masses sum to rho_water x the body volume, the integral of the section
+    area pi a b (reference: the same integral by the midpoint rule over 20000 slabs; tolerance
+    1e-4, the trapezoidal error of 400 points per link), and each link's share is its volume."""
+    from mlprl.envs.fish.coupling import interior_fluid_masses, link_volumes_m3
+
+    s = np.linspace(0, skeleton.body_length_m, 20001)
+    mid = 0.5 * (s[1:] + s[:-1])
+    a, b = section_semi_axes(skeleton, mid)
+    volume = float(np.sum(np.pi * a * b * np.diff(s)))
+    assert link_volumes_m3(skeleton).sum() == pytest.approx(volume, rel=1e-4)
+    markers = surface_markers(skeleton, 0.02)
+    mass = interior_fluid_masses(markers, skeleton)
+    assert mass.sum() == pytest.approx(1000.0 * volume, rel=1e-4)
+    per_link = np.bincount(markers.link_index, weights=mass, minlength=6)
+    np.testing.assert_allclose(per_link, 1000.0 * link_volumes_m3(skeleton), rtol=1e-12)

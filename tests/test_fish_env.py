@@ -37,6 +37,11 @@ def test_ladders_and_cost_ratio():
     assert [lv.cells_per_m for lv in get_ladder("cpu")] == [25, 50]
     assert [lv.cells_per_m for lv in get_ladder("paper")] == [50, 100]
     assert [lv.cells_per_m for lv in get_ladder("cpu3")] == [None, 25, 50]
+    # markers retracted by half a cell where the body is resolved (docs/fish.md, test_ibm.py)
+    assert [lv.marker_retraction_cells for lv in get_ladder("paper")] == [0.5, 0.5]
+    assert [lv.marker_retraction_cells for lv in get_ladder("cpu")] == [0.0, 0.5]
+    with pytest.raises(ValueError, match="marker_retraction_cells"):
+        dataclasses.replace(SMALL25, marker_retraction_cells=1.5)
     cost = []
     for lv in get_ladder("cpu"):
         cost.append(np.prod(lv.shape) * round(0.2 / lv.lbm_dt_s))

@@ -4,12 +4,12 @@ The full check (docs/fish.md, ``mlprl.bench.env_fish.compare_levels``) runs the 
 (:func:`mlprl.envs.fish.gaits.tail_beat`: square-wave torques at 2.5 Hz, profile
 (-0.5, 0.5, 1, 1) x 2 N m) for 5 s in the cpu ladder's 1.2 m x 1.2 m x 0.4 m fluid window and
 measures the mean speed over seconds 2 to 5. That costs about a minute of CPU, so CI runs the same
-resolution and gait in a smaller 0.8 m x 0.8 m x 0.32 m window (2.8x fewer cells) for 3 s.
-Reference value (measured, docs/fish.md): in the small window the fish covers 0.168 m forward
-between t = 1 s and t = 3 s; the threshold 0.12 m (0.18 body lengths per second) leaves a margin
-for round-off and kernel changes while failing if the fish stops swimming (a non-swimming gait
-moves it less than 0.03 m). The mirrored gait's mirror image is tested in test_fish_env.py at the
-coarse level.
+resolution, gait and marker retraction (0.5 cells, validated by the sphere-drag test in
+tests/test_ibm.py) in a smaller 0.8 m x 0.8 m x 0.32 m window (2.8x fewer cells) for 3 s and
+asserts the issue's bar, 0.3 body lengths per second, on seconds 1 to 3. Reference values
+(measured, docs/fish.md): 0.242 m forward between t = 1 s and 3 s here (0.37 BL/s, 23 % above
+the bar; markers on the surface gave 0.168 m); the full check gives 0.465 BL/s over s 2-5. The
+mirrored gait's mirror image is tested in test_fish_env.py at the coarse level.
 """
 
 import dataclasses
@@ -32,7 +32,8 @@ def test_tail_beat_swims_forward_at_50_cells_per_m():
         xy.append(env.head_position_m.copy())
     forward = xy[14][0] - xy[4][0]
     lateral = abs(xy[14][1] - xy[4][1])
-    print(f"forward 1-3 s: {forward:.4f} m, lateral {lateral:.4f} m")
-    assert forward > 0.12
+    body_lengths_per_s = forward / 2.0 / env.skeleton.body_length_m
+    print(f"forward 1-3 s: {forward:.4f} m ({body_lengths_per_s:.3f} BL/s), lateral {lateral:.4f} m")
+    assert body_lengths_per_s >= 0.3
     assert lateral < 0.5 * forward
     assert np.all(np.isfinite(env.data.qpos))

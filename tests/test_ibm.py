@@ -121,3 +121,86 @@ def test_streamed_moments_match_streaming_then_moments():
     rho_m, u_m = streamed_moments_at_markers(f, c, pos, periodic=True)
     np.testing.assert_allclose(rho_m, interpolate(rho[None], pos)[:, 0], rtol=1e-12)
     np.testing.assert_allclose(u_m, interpolate(u, pos), rtol=1e-12, atol=1e-14)
+
+
+# --- validation: Stokes drag of a periodic array of spheres -------------------------------------
+
+
+def _sangani_acrivos_k(chi: float) -> float:
+    """Dimensionless drag ``K = F / (6 pi mu a U)`` of a simple cubic array of spheres, ``chi =
+    phi^(1/3)`` (Sangani & Acrivos 1982, Int. J. Multiphase Flow 8, eq. 4.9; the first terms are
+    Hasimoto's 1959 result)."""
+    inv = 1 - 1.7601 * chi + chi**3 - 1.5593 * chi**6 + 3.9799 * chi**8 - 3.0734 * chi**10
+    return 1.0 / inv
+
+
+def _sphere_array_effective_radius(radius, retraction, n_box=16, tau=1.0, steps=300, g=2e-7):
+    """Effective hydrodynamic radius (lattice units) of an IB sphere in a periodic D3Q19 box.
+
+    A fixed sphere (direct forcing to zero velocity, markers on the sphere of radius
+    ``radius - retraction``, about one per cell of area, ``dV`` = area x one cell) in a periodic
+    box driven by a uniform body force ``g``; the fluid starts at the Stokes estimate of the mean
+    velocity, so the ratio of drag to mean velocity ``U`` converges in a few viscous times. The
+    radius ``a`` that gives the measured drag ``F = 6 pi nu a U K(phi(a))`` is returned.
+    """
+    from scipy.optimize import brentq
+
+    from mlprl.lbm import LBM, get_lattice
+    from mlprl.lbm.ibm import streamed_moments_at_markers
+
+    nu = (tau - 0.5) / 3.0
+    n = n_box
+
+    def drag(a, u_mean):
+        return 6 * np.pi * nu * a * u_mean * _sangani_acrivos_k((4 / 3 * np.pi * a**3 / n**3) ** (1 / 3))
+
+    u0 = g * n**3 / drag(radius + 0.5, 1.0)
+    sim = LBM("D3Q19", (n, n, n), tau=tau, collision="bgk", dtype=np.float64, device="cpu")
+    sim.initialize(rho=1.0, u=np.array([u0, 0.0, 0.0]))
+    r_m = radius - retraction
+    count = int(round(4 * np.pi * r_m**2))
+    i = np.arange(count) + 0.5
+    polar, azimuth = np.arccos(1 - 2 * i / count), np.pi * (1 + 5**0.5) * i
+    unit = np.stack(
+        [np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1
+    )
+    pos = n / 2 + 0.25 + r_m * unit  # off the node grid
+    vol = np.full(count, 4 * np.pi * r_m**2 / count)
+    c = np.ascontiguousarray(get_lattice("D3Q19").c, dtype=np.int64)
+    ib = DirectForcing()
+    field = np.zeros((3, n, n, n))
+    zero = np.zeros((count, 3))
+    for _ in range(steps):
+        rho_m, u_m = streamed_moments_at_markers(sim.f, c, pos, "peskin4", periodic=True)
+        field, marker_force = ib.compute(u_m, rho_m, pos, zero, vol, field)
+        field[0] += g
+        sim.force = field
+        sim.step(1)
+    u_mean = float(sim.macroscopic()[1][0].mean())
+    force = float(-marker_force[:, 0].sum())
+    return brentq(lambda a: drag(a, u_mean) - force, 0.5, n / 3)
+
+
+def test_sphere_array_drag_with_and_without_retraction():
+    """Stokes drag of a periodic sphere array (Sangani & Acrivos 1982) with the 4-point kernel.
+
+    Reference: ``F = 6 pi mu a U K(phi)`` for a simple cubic array (``K`` above; 2.0 here: box
+    16 cells, radius 3, tau = 1; Re = 2 a U / nu = 2e-3, so inertia is below 0.1 %). A
+    direct-forcing body acts thicker than its markers (Breugem 2012, J. Comput. Phys. 231, 4469,
+    section 2.3: about 0.3 cells for a 3-point kernel with multi-direct forcing). Measured here:
+    with markers on the surface the effective radius is 0.5 cells larger (3.505; drag 37 % above
+    the reference); markers retracted inward by 0.5 cells recover the geometric radius (3.015,
+    drag +0.9 %). The same radii come out in a 20-cell box (3.504, 3.004) and in a 32-cell box
+    with radius 4 (excess +0.50, +0.02), so the box's own error is small. Tolerances: with
+    retraction the effective radius within 0.15 cells of the geometric one (drag within 10 %; the
+    residuals are the kernel's dependence on the position in the cell, < 0.05 cells, and the
+    300-step convergence, 0.017 cells against 1200 steps); without retraction the excess must lie
+    in [0.3, 0.8] cells (the thickening that the fish levels' ``marker_retraction_cells``
+    removes; it grows at lower viscosity, 0.7 cells at tau = 0.6, docs/fish.md).
+    """
+    radius = 3.0
+    plain = _sphere_array_effective_radius(radius, 0.0)
+    retracted = _sphere_array_effective_radius(radius, 0.5)
+    print(f"effective radius: plain {plain:.3f}, retracted {retracted:.3f} (geometric {radius})")
+    assert 0.3 <= plain - radius <= 0.8
+    assert abs(retracted - radius) <= 0.15

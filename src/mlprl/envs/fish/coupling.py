@@ -40,8 +40,15 @@ the swimming speed is measured in docs/fish.md).
 
 The force on the fish is minus the force spread into the fluid, marker by marker, so the momentum
 balance holds to round-off (tested). The interior fluid's inertia (``d/dt`` of the momentum inside
-the body, Uhlmann 2005 eq. 18) is neglected: the fish displaces about 0.54 kg of water against a
-mass of 8.4 kg (FishGym's masses), a 6 % error on the inertia.
+the body, Uhlmann 2005 eq. 18) is neglected by default: the fish carries its 0.77 kg of interior
+water (9 % of its 8.4 kg; 36 % of the tail fin's 0.4 kg). ``level.interior_fluid_inertia`` adds
+it back in the rigid-interior approximation (:func:`interior_fluid_masses`; effect in
+docs/fish.md).
+
+Marker retraction. A delta-kernel body acts about half a cell thicker than its markers (measured
+by the sphere-array drag test in ``tests/test_ibm.py``), which at 50 cells/m makes the fish's 1.5-
+to 2.5-cell-thick body much thicker; ``level.marker_retraction_cells`` moves the markers inward
+(Breugem 2012; :func:`retract_markers`). The ladders retract by 0.5 cells from 50 cells/m on.
 """
 
 from __future__ import annotations
@@ -57,6 +64,7 @@ from mlprl.bodies.fish import (
     link_velocities,
     link_wrenches,
     marker_kinematics,
+    section_semi_axes,
     surface_markers,
 )
 from mlprl.envs.fish.ladders import FishLevel
@@ -68,6 +76,9 @@ __all__ = [
     "WATER_VISCOSITY_M2_S",
     "fish_markers",
     "fish_units",
+    "interior_fluid_masses",
+    "link_volumes_m3",
+    "retract_markers",
 ]
 
 WATER_DENSITY_KG_M3 = 1000.0
@@ -95,14 +106,94 @@ def fish_units(level: FishLevel):
     )
 
 
+RETRACTION_MIN_FRACTION = 0.25
+"""A retracted cross-section keeps at least this fraction of each geometric semi-axis."""
+
+
+def _perimeter(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Ramanujan's approximation of the perimeters of ellipses with semi-axes ``a, b``."""
+    h = ((a - b) / np.maximum(a + b, 1e-30)) ** 2
+    return np.pi * (a + b) * (1 + 3 * h / (10 + np.sqrt(4 - 3 * h)))
+
+
+def retract_markers(
+    markers: SurfaceMarkers, skeleton: FishSkeleton, distance_m: float
+) -> SurfaceMarkers:
+    """Move the surface markers inward by about ``distance_m`` (Breugem 2012, section 2.3).
+
+    A marker of a ring at arc length ``s`` sits at ``(a cos t, b sin t)`` on the elliptical section
+    with semi-axes ``(a, b)`` (:func:`mlprl.bodies.fish.section_semi_axes`); it moves to the same
+    ``t`` on the ellipse ``(a', b') = (max(a - d, f a), max(b - d, f b))`` with ``f =``
+    :data:`RETRACTION_MIN_FRACTION` (the inward normal offset ``d`` of a circle, close to it for
+    these ellipses; thin sections such as the tail, 1.5 cells thick at 50 cells/m, stop at ``f``).
+    Trailing-edge cap markers move forward by ``d`` and scale with the last section. Each marker's
+    area scales with the retracted perimeter (cap: ellipse area), so ``area x dx`` stays the shell
+    volume its force acts on. The taper's axial normal component is neglected.
+    """
+    if not 0.0 <= distance_m <= 0.1:
+        raise ValueError(f"distance_m must be in [0, 0.1] m, got {distance_m}")
+    if distance_m == 0.0:
+        return markers
+    starts = skeleton.link_start_m
+    k = markers.link_index
+    local = markers.local_pos_m.copy()
+    area = markers.area_m2.copy()
+    last = len(skeleton.links) - 1
+    cap = (k == last) & np.isclose(local[:, 0], -skeleton.links[last].length_m, atol=1e-12)
+    s = np.clip(starts[k] - local[:, 0], 0.0, skeleton.body_length_m)
+    a, b = section_semi_axes(skeleton, s)
+    a2 = np.maximum(a - distance_m, RETRACTION_MIN_FRACTION * a)
+    b2 = np.maximum(b - distance_m, RETRACTION_MIN_FRACTION * b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sy = np.where(a > 0, a2 / a, 1.0)
+        sz = np.where(b > 0, b2 / b, 1.0)
+    local[:, 1] *= sy
+    local[:, 2] *= sz
+    ring = ~cap
+    area[ring] *= _perimeter(a2[ring], b2[ring]) / np.maximum(_perimeter(a[ring], b[ring]), 1e-30)
+    area[cap] *= sy[cap] * sz[cap]
+    local[cap, 0] += distance_m
+    return SurfaceMarkers(link_index=k.copy(), local_pos_m=local, area_m2=area)
+
+
+def link_volumes_m3(skeleton: FishSkeleton, samples: int = 400) -> np.ndarray:
+    """Volume (m^3) of each link's piece of the streamlined body: the integral of the section area
+    ``pi a(s) b(s)`` over the link's arc (trapezoidal rule on ``samples`` points per link)."""
+    out = np.empty(len(skeleton.links))
+    for k, (start, link) in enumerate(zip(skeleton.link_start_m, skeleton.links, strict=True)):
+        s = np.linspace(start, min(start + link.length_m, skeleton.body_length_m), samples)
+        a, b = section_semi_axes(skeleton, s)
+        area = np.pi * a * b
+        out[k] = float(np.sum(0.5 * (area[1:] + area[:-1]) * np.diff(s)))
+    return out
+
+
+def interior_fluid_masses(markers: SurfaceMarkers, skeleton: FishSkeleton) -> np.ndarray:
+    """Mass (kg) of the water inside each link, shared among its markers by marker area.
+
+    Direct forcing also drives the fluid inside the body with the body, so ``-sum F dV`` is the
+    hydrodynamic force plus the force that accelerates the interior fluid (Uhlmann 2005, eq. 18:
+    ``rho_f d/dt int_body u dV``). With the interior moving rigidly with its link, that term is
+    ``rho_f V_k a``; the coupling adds it back marker by marker with the lagged marker acceleration
+    (as for the virtual masses). Surface points carry it, so the link's interior translational
+    inertia is exact and its rotational inertia is approximated by the surface distribution.
+    """
+    volume = link_volumes_m3(skeleton)
+    k = markers.link_index
+    link_area = np.bincount(k, weights=markers.area_m2, minlength=len(skeleton.links))
+    return WATER_DENSITY_KG_M3 * volume[k] * markers.area_m2 / link_area[k]
+
+
 def fish_markers(level: FishLevel, skeleton: FishSkeleton) -> tuple[SurfaceMarkers, VirtualMasses]:
     """The level's surface markers and the virtual point masses placed on them.
 
-    Marker spacing ``level.marker_spacing_cells * dx``; each marker's virtual mass is
-    ``level.added_mass_factor * rho_water * area * dx`` (the water its force acts on).
+    Marker spacing ``level.marker_spacing_cells * dx`` on the surface, then retracted inward by
+    ``level.marker_retraction_cells * dx`` (:func:`retract_markers`); each marker's virtual mass
+    is ``level.added_mass_factor * rho_water * area * dx`` (the water its force acts on).
     """
     dx = 1.0 / level.cells_per_m
     markers = surface_markers(skeleton, level.marker_spacing_cells * dx)
+    markers = retract_markers(markers, skeleton, level.marker_retraction_cells * dx)
     mass = level.added_mass_factor * WATER_DENSITY_KG_M3 * markers.area_m2 * dx
     return markers, VirtualMasses(markers.link_index, markers.local_pos_m, mass)
 
@@ -179,6 +270,13 @@ class FishLBMCoupling:
         self.device = device
         self.body_ids = np.asarray(body_ids)
         self.markers, self.virtual = fish_markers(level, skeleton)
+        self.interior_mass_kg = (
+            interior_fluid_masses(self.markers, skeleton)
+            if level.interior_fluid_inertia
+            else np.zeros(self.markers.count)
+        )
+        """Interior-fluid mass carried by each marker (kg), added back with the lagged marker
+        acceleration (0 unless ``level.interior_fluid_inertia``)."""
         self.marker_volume_lu = self.markers.area_m2 / self.dx_m**2  # area x one cell
         self.world_shape = level.shape
         if min(self.world_shape) < 8:
@@ -301,9 +399,10 @@ class FishLBMCoupling:
         self.sim.step(1)
         fluid_force_N = -marker_force[:, WORLD_FROM_LATTICE] * self._force_scale_N
         body_force_N = fluid_force_N
-        if self.level.added_mass_factor > 0:
+        lagged_mass_kg = self.virtual.mass_kg + self.interior_mass_kg
+        if np.any(lagged_mass_kg > 0):
             accel = (vel_m_s - self._prev_vel_m_s) / self.dt_s
-            body_force_N = fluid_force_N + self.virtual.mass_kg[:, None] * accel
+            body_force_N = fluid_force_N + lagged_mass_kg[:, None] * accel
         self._prev_vel_m_s = vel_m_s
         wrench = link_wrenches(self.markers, pos_m, body_force_N, self.data.xipos[self.body_ids])
         self.data.xfrc_applied[self.body_ids] = wrench

@@ -89,7 +89,9 @@ class FishCruisingEnv(gym.Env):
 
     ## Version History
 
-    - v0: first version.
+    - v0: first version. LBM levels from 50 cells/m on retract the IB markers by 0.5 cells
+      (Breugem 2012; validated by the sphere-array drag test), which made the 50 cells/m fish
+      1.6x faster than in the first measurements (docs/fish.md).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}

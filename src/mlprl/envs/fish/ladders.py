@@ -39,9 +39,18 @@ class FishLevel:
     """Direct-forcing passes per LBM step."""
     marker_spacing_cells: float = 1.0
     """Lagrangian marker spacing on the fish surface in lattice cells."""
+    marker_retraction_cells: float = 0.0
+    """Inward retraction of the markers from the body surface, in lattice cells (Breugem 2012):
+    a delta-kernel body acts thicker than its markers (measured in ``tests/test_ibm.py``); each
+    semi-axis of a cross-section shrinks by this much, but never below a quarter of itself
+    (:func:`mlprl.envs.fish.coupling.retract_markers`). 0 = markers on the surface."""
     added_mass_factor: float = 1.0
     """Virtual mass per marker as a multiple of the water it forces (rho dV): stabilises the
     explicit coupling of light links (see :mod:`mlprl.envs.fish.coupling`); 0 disables it."""
+    interior_fluid_inertia: bool = False
+    """Add back the inertia of the water inside the body, which direct forcing drives with it
+    (Uhlmann 2005, eq. 18, rigid-interior approximation; :func:`mlprl.envs.fish.coupling.
+    interior_fluid_masses`). False: the fish moves as if it carried its own volume of water."""
     mujoco_timestep_s: float = 0.002
     """MuJoCo time step in s; it must divide the LBM time step (sub-stepping)."""
 
@@ -57,6 +66,10 @@ class FishLevel:
         if not 0.25 <= self.marker_spacing_cells <= 2.0:
             raise ValueError(
                 f"marker_spacing_cells must be in [0.25, 2], got {self.marker_spacing_cells}"
+            )
+        if not 0.0 <= self.marker_retraction_cells <= 1.0:
+            raise ValueError(
+                f"marker_retraction_cells must be in [0, 1], got {self.marker_retraction_cells}"
             )
         if not 0.0 <= self.added_mass_factor <= 10.0:
             raise ValueError(f"added_mass_factor must be in [0, 10], got {self.added_mass_factor}")
@@ -91,8 +104,19 @@ class FishLevel:
         return tuple(int(round(w * self.cells_per_m)) for w in self.window_m)  # type: ignore
 
 
+RESOLVED_CELLS_PER_M = 50
+"""From this resolution on (head half-width >= 1.25 cells) the LBM levels retract their markers."""
+MARKER_RETRACTION_CELLS = 0.5
+"""Retraction of the resolved levels: the 4-point kernel's sphere in ``tests/test_ibm.py`` acts
+0.5 cells larger than its markers, and 0.5 cells of retraction recover its Stokes drag."""
+
+
 def _lbm(cells: int) -> FishLevel:
-    return FishLevel(name=f"lbm{cells}", cells_per_m=cells)
+    """LBM level; markers retracted by :data:`MARKER_RETRACTION_CELLS` where the body is resolved
+    (at 25 cells/m the fish is 1-2.5 cells thick, every section would collapse to a quarter of
+    itself, and the body is a kernel-wide blob either way, so the markers stay on the surface)."""
+    retraction = MARKER_RETRACTION_CELLS if cells >= RESOLVED_CELLS_PER_M else 0.0
+    return FishLevel(name=f"lbm{cells}", cells_per_m=cells, marker_retraction_cells=retraction)
 
 
 MUJOCO_LEVEL = FishLevel(name="mujoco", cells_per_m=None)
