@@ -151,6 +151,75 @@ def test_first_update_gradients_equal_straightforward_formulation():
             )
 
 
+def _float64_learner(direct: bool) -> SAC:
+    sac = SAC(OBS, ACT, CFG)
+    sac.direct_actor = direct
+    for net in (sac.actor, sac.critic, sac.critic_target):
+        net.double()  # in place: the optimisers keep the same parameter objects
+    sac.log_alpha.data = sac.log_alpha.data.double()
+    return sac
+
+
+def _float64_batch(seed: int) -> Batch:
+    return Batch(*(t.double() for t in make_batch(seed=seed)))
+
+
+def test_direct_update_equals_general_path_in_float64():
+    """The autograd-free update of the default actor (one actor pass on cat(s, s'), hand-written
+    actor and critic backwards, per-critic min gradient) against the general path (autograd
+    through the actor) from the same weights and noise: five updates in float64, so only
+    summation order differs (~1e-16 per operation): metrics, weights and Adam moments to 1e-10.
+    The direct path must also leave the generator where the general one does (same draws)."""
+    direct, general = _float64_learner(True), _float64_learner(False)
+    for i in range(5):
+        b = _float64_batch(i)
+        ours, theirs = direct.update(b), general.update(b)
+        assert ours.keys() == theirs.keys()
+        for key, value in theirs.items():
+            assert ours[key] == pytest.approx(value, rel=1e-10, abs=1e-12), (i, key)
+    assert torch.equal(direct.generator.get_state(), general.generator.get_state())
+    for a, b in (
+        (direct.actor, general.actor),
+        (direct.critic, general.critic),
+        (direct.critic_target, general.critic_target),
+    ):
+        for p, q in zip(a.parameters(), b.parameters(), strict=True):
+            torch.testing.assert_close(p, q, rtol=1e-10, atol=1e-12)
+    for opt_a, opt_b in (
+        (direct.actor_optimizer, general.actor_optimizer),
+        (direct.critic_optimizer, general.critic_optimizer),
+    ):
+        params_a, params_b = opt_a.param_groups[0]["params"], opt_b.param_groups[0]["params"]
+        for p, q in zip(params_a, params_b, strict=True):
+            for key in ("exp_avg", "exp_avg_sq"):
+                torch.testing.assert_close(
+                    opt_a.state[p][key], opt_b.state[q][key], rtol=1e-9, atol=1e-14
+                )
+    torch.testing.assert_close(direct.log_alpha, general.log_alpha, rtol=1e-10, atol=1e-12)
+
+
+def test_direct_update_is_used_only_where_it_applies():
+    """The default learner takes the direct path; the general path is kept for partial updates,
+    a critic-input hook, an extra actor loss and a partly frozen actor (checked through which
+    actor method runs)."""
+    calls = []
+    sac = SAC(OBS, ACT, CFG)
+    original = sac.actor.sample_saved
+    sac.actor.sample_saved = lambda *a, **k: calls.append(1) or original(*a, **k)
+    sac.update(make_batch())
+    assert calls == [1]
+    sac.update(make_batch(), train_critic=False)
+    sac.update(make_batch(), train_actor=False)
+    sac.update(make_batch(), extra_actor_loss=lambda obs: obs.sum() * 0.0)
+    sac.update(make_batch(), actor_params=list(sac.actor.mean_head.parameters()))
+    assert calls == [1]
+    hooked = SAC(OBS, ACT, CFG, critic_obs_fn=lambda obs: obs * 1.0)
+    original = hooked.actor.sample_saved
+    hooked.actor.sample_saved = lambda *a, **k: calls.append(2) or original(*a, **k)
+    hooked.update(make_batch())
+    assert calls == [1]
+
+
 def test_target_entropy_is_minus_action_dim():
     """Automatic temperature tuning aims at -dim(A) unless the config says otherwise."""
     assert SAC(4, 3, CFG).target_entropy == -3.0

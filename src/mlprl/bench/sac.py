@@ -69,7 +69,7 @@ def make_sb3_step(seed: int = 0) -> Callable[[int], None]:
     try:
         import gymnasium as gym
         from stable_baselines3 import SAC as SB3SAC
-        from stable_baselines3.common.logger import configure
+        from stable_baselines3.common.logger import Logger
     except ImportError as exc:  # the benchmark extra is optional
         raise RuntimeError(
             "stable-baselines3 is not installed (pip install 'mlprl[bench]')"
@@ -91,7 +91,9 @@ def make_sb3_step(seed: int = 0) -> Callable[[int], None]:
         device="cpu",
         seed=seed,
     )
-    model.set_logger(configure(folder=None, format_strings=[]))
+    # A logger with no outputs (what configure(folder=None, format_strings=[]) builds, without
+    # the empty log folder it would create in the temporary directory on every run).
+    model.set_logger(Logger(folder=None, output_formats=[]))
     data = _random_transitions(PREFILL, seed)
     rb = model.replay_buffer
     rb.observations[:, 0] = data["obs"]

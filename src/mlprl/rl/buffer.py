@@ -155,7 +155,7 @@ class ReplayBuffer:
         if self._size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = self._rng.integers(0, self._size, size=batch_size)
-        return self.batch_at(idx, device)
+        return self._gather(idx, device)  # in range by construction: no check needed
 
     def batch_at(self, idx: np.ndarray, device: str | torch.device = "cpu") -> Batch:
         """The transitions at storage indices ``idx`` (each in [0, size))."""
@@ -164,9 +164,14 @@ class ReplayBuffer:
             raise ValueError(
                 f"indices must be in [0, {self._size}), got range [{idx.min()}, {idx.max()}]"
             )
+        return self._gather(idx, device)
+
+    def _gather(self, idx: np.ndarray, device: str | torch.device) -> Batch:
+        on_cpu = torch.device(device).type == "cpu"
 
         def take(arr: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(arr.take(idx, axis=0)).to(device)
+            t = torch.from_numpy(arr.take(idx, axis=0))
+            return t if on_cpu else t.to(device)
 
         return Batch(
             take(self.obs),

@@ -29,22 +29,44 @@ gradients against separate ``nn.Linear`` critics.
 Speed (docs/performance-sac.md): the actor's trunk and heads are one autograd node
 (:class:`_ReLUMLP`, the modules' own ``nn.Linear`` parameters) and the squashed sample another
 (:class:`_SquashedSample`); both have hand-written backwards and compute the same functions as
-the module-by-module and formula-by-formula graphs.
+the module-by-module and formula-by-formula graphs. Without autograd at all,
+:meth:`SquashedGaussianActor.sample_saved` / :meth:`SquashedGaussianActor.param_grads` give the
+sample and the parameter gradients of the default actor (what SAC's direct update uses), and
+:meth:`TwinQ.min_action_grads` the action gradient of ``min_j Q_j`` through each sample's
+minimising critic only. One-unit output layers (the Q value) use matrix-vector products.
 """
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Sequence
-from typing import Protocol, runtime_checkable
+from collections.abc import Callable, Sequence
+from typing import NamedTuple, ParamSpec, Protocol, TypeVar, runtime_checkable
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
 LOG_2 = math.log(2.0)
 LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 _THRESHOLD_BACKWARD = torch.ops.aten.threshold_backward.grad_input
+
+
+def _without_grad(fn: Callable[_P, _R]) -> Callable[_P, _R]:
+    """Like ``@torch.no_grad()``, but enters the context only when grad mode is on (the SAC
+    update calls these methods inside its own ``no_grad`` block: the context manager costs
+    more than the small operations it would wrap)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: _P.args, **kwargs: _P.kwargs) -> _R:
+        if not torch.is_grad_enabled():
+            return fn(*args, **kwargs)
+        with torch.no_grad():
+            return fn(*args, **kwargs)
+
+    return wrapper
 
 
 def _bias_relu_(h: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
@@ -53,6 +75,21 @@ def _bias_relu_(h: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
     if h.device.type == "cpu":
         return torch.ops.aten._add_relu_(h, bias)
     return h.add_(bias).relu_()
+
+
+class ActorSaved(NamedTuple):
+    """What :meth:`SquashedGaussianActor.sample_saved` keeps for its hand-written backward."""
+
+    hidden: list[torch.Tensor]
+    """The MLP's layer inputs ``[x, h_1, ...]`` (each (B, width))."""
+    weights: list[torch.Tensor]
+    """The weights the forward used (trunk layers, then the merged heads)."""
+    raw_log_std: torch.Tensor
+    """The log-std head's output before the clamp, (B, A)."""
+    action: torch.Tensor
+    """``tanh(u)``, (B, A)."""
+    std_eps: torch.Tensor
+    """``exp(log_std) * eps``, (B, A)."""
 
 
 @runtime_checkable
@@ -195,12 +232,7 @@ class SquashedGaussianActor(nn.Module):
         Evaluated as one :class:`_ReLUMLP` node (trunk layers, then both heads as one layer),
         the same function as ``trunk`` followed by the two ``nn.Linear`` heads.
         """
-        params: list[torch.Tensor] = []
-        for module in self.trunk:
-            if isinstance(module, nn.Linear):
-                params += [module.weight, module.bias]
-        params.append(torch.cat((self.mean_head.weight, self.log_std_head.weight)))
-        params.append(torch.cat((self.mean_head.bias, self.log_std_head.bias)))
+        params = self._mlp_params()
         flat = obs.reshape(-1, obs.shape[-1])
         if torch.is_grad_enabled():
             out = _ReLUMLP.apply(flat, *params)
@@ -209,6 +241,72 @@ class SquashedGaussianActor(nn.Module):
         out = out.reshape(*obs.shape[:-1], 2 * self.action_dim)
         mean, log_std = out.split(self.action_dim, dim=-1)
         return mean, log_std.clamp(*self.log_std_bounds)
+
+    def _mlp_params(self) -> list[torch.Tensor]:
+        """``[W_0, b_0, ..., W_head, b_head]`` of the trunk layers and the merged heads (the
+        heads' weights and biases concatenated, mean rows first: a copy, 2A x width)."""
+        params: list[torch.Tensor] = []
+        for module in self.trunk:
+            if isinstance(module, nn.Linear):
+                params += [module.weight, module.bias]
+        params.append(torch.cat((self.mean_head.weight, self.log_std_head.weight)))
+        params.append(torch.cat((self.mean_head.bias, self.log_std_head.bias)))
+        return params
+
+    @_without_grad
+    def sample_saved(
+        self, obs: torch.Tensor, eps: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, ActorSaved]:
+        """:meth:`sample` with the given noise ``eps`` (B, A), without autograd: the action,
+        its log-probability and what :meth:`param_grads` needs. The values are those of
+        :meth:`sample` (same operations); SAC calls this once on ``cat(s, s')`` for the
+        actor-loss and the target samples (the actor is the same in both)."""
+        params = self._mlp_params()
+        out, hidden = relu_mlp_forward(obs, params)
+        raw_log_std = out[:, self.action_dim :]
+        log_std = raw_log_std.clamp(*self.log_std_bounds)
+        action, log_prob, std_eps = _squash(out[:, : self.action_dim], log_std, eps)
+        saved = ActorSaved(hidden, params[0::2], raw_log_std, action, std_eps)
+        return action, log_prob, saved
+
+    @_without_grad
+    def param_grads(
+        self,
+        saved: ActorSaved,
+        grad_action: torch.Tensor,
+        grad_log_prob: torch.Tensor,
+        rows: int | None = None,
+    ) -> list[torch.Tensor]:
+        """Gradients of ``sum(grad_action * a) + sum(grad_log_prob * log pi)`` with respect to
+        :meth:`parameters` (same order), for the first ``rows`` rows (default all) of the batch
+        of :meth:`sample_saved`; ``grad_log_prob`` broadcasts against (rows,).
+
+        The backward of :class:`_SquashedSample` (``d tanh u/du = 1 - tanh^2 u``,
+        ``d log pi/du = 2 tanh u``, ``du/dlog_std = std eps``, ``d log pi/dlog_std = -1``
+        from the Gaussian term), the clamp's (gradient passed where ``low <= raw <= high``, as
+        autograd's), then :func:`relu_mlp_backward` through the merged heads and the trunk,
+        the head gradient split back into the two heads. Tests check it against autograd."""
+        n = saved.action.shape[0] if rows is None else rows
+        action, std_eps, raw = saved.action[:n], saved.std_eps[:n], saved.raw_log_std[:n]
+        g_lp = grad_log_prob.unsqueeze(-1)
+        grad_u = torch.ops.aten.tanh_backward(grad_action, action)
+        grad_u = grad_u.add_(action.mul(g_lp), alpha=2.0)
+        grad_log_std = (grad_u * std_eps).sub_(g_lp)
+        low, high = self.log_std_bounds
+        inside = (raw >= low).logical_and_(raw <= high)
+        grad_out = torch.cat((grad_u, grad_log_std.mul_(inside)), dim=1)
+        hidden = [h[:n] for h in saved.hidden]
+        needs = [False] + [True] * (2 * len(saved.weights))
+        grads = relu_mlp_backward(hidden, saved.weights, grad_out, needs)[1:]
+        a = self.action_dim
+        d_head_w, d_head_b = grads[-2], grads[-1]
+        return [
+            *grads[:-2],
+            d_head_w[:a],
+            d_head_b[:a],
+            d_head_w[a:],
+            d_head_b[a:],
+        ]
 
     def sample(
         self, obs: torch.Tensor, generator: torch.Generator | None = None
@@ -290,7 +388,7 @@ class TwinQ(nn.Module):
         # element, a measurable cost at three critic calls per update.
         return list(self.weights._parameters.values()), list(self.biases._parameters.values())
 
-    @torch.no_grad()
+    @_without_grad
     def forward_saved(
         self, obs: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, list[torch.Tensor]]:
@@ -298,7 +396,7 @@ class TwinQ(nn.Module):
         for :meth:`param_grads` (for a critic step that needs no input gradient)."""
         return stacked_mlp_forward(torch.cat((obs, action), dim=-1), *self._layers())
 
-    @torch.no_grad()
+    @_without_grad
     def input_grads(
         self, saved: list[torch.Tensor], grad_q: torch.Tensor, obs: bool = False
     ) -> tuple[torch.Tensor | None, torch.Tensor]:
@@ -310,7 +408,40 @@ class TwinQ(nn.Module):
         dx = stacked_mlp_backward(saved, self._layers()[0], grad_q, False, cols, True)[0]
         return (dx[:, :d] if obs else None), dx[:, cols[1] - cols[0] - self.action_dim :]
 
-    @torch.no_grad()
+    @_without_grad
+    def min_action_grads(
+        self, saved: list[torch.Tensor], argmin: torch.Tensor, scale: float
+    ) -> torch.Tensor:
+        """``d/d action`` of ``scale * sum_b Q_{argmin_b}(obs_b, action_b)`` (B, action_dim):
+        the action gradient of ``scale * sum(min_j Q_j)`` with ``argmin`` (B,) the minimising
+        critic of each sample (:meth:`input_grads` with ``grad_q`` = ``scale`` at the argmin,
+        0 elsewhere, up to summation order).
+
+        Each sample is taken back through its minimising critic only (its rows of the saved
+        activations gathered per critic), so the backward costs one critic's matrix products
+        instead of ``n_critics``': the other critics' contributions are exact zeros.
+        """
+        weights = self._layers()[0]
+        d, n_layers = self.obs_dim, len(weights)
+        grad = torch.empty(
+            (argmin.shape[0], self.action_dim), dtype=saved[0].dtype, device=saved[0].device
+        )
+        for j in range(self.n_critics):
+            rows = (argmin == j).nonzero().squeeze(1)
+            if rows.numel() == 0:
+                continue
+            h = saved[n_layers - 1][j].index_select(0, rows)
+            # output layer (one unit): g = scale w^T, through the last ReLU (h >= 0: sign(h)
+            # is its mask, and sign(h) * scale * w is exact)
+            g = h.sign_().mul_(weights[-1][j, :, 0].mul(scale))
+            for i in range(n_layers - 2, 0, -1):
+                g = torch.mm(g, weights[i][j].t())
+                mask = saved[i][j].index_select(0, rows)
+                g = _THRESHOLD_BACKWARD(g, mask, 0.0, grad_input=g)
+            grad.index_copy_(0, rows, torch.mm(g, weights[0][j, d:, :].t()))
+        return grad
+
+    @_without_grad
     def param_grads(self, saved: list[torch.Tensor], grad_q: torch.Tensor) -> list[torch.Tensor]:
         """Gradients of ``sum(grad_q * Q)`` with respect to :meth:`parameters` (same order:
         weights, then biases), for the activations ``saved`` by :meth:`forward_saved`
@@ -367,6 +498,13 @@ def stacked_mlp_forward(
             # broadcast bias into the output (an extra pass over fresh memory).
             h = _bias_relu_(torch.bmm(h, w), b)
             hidden.append(h)
+        elif w.shape[2] == 1:
+            # one output unit (the Q value): n matrix-vector products, cheaper than a bmm
+            # with one output column
+            q = torch.empty((n, h.shape[1]), dtype=h.dtype, device=h.device)
+            for h_j, w_j, q_j in zip(h.unbind(), w.view(n, -1).unbind(), q.unbind(), strict=True):
+                torch.mv(h_j, w_j, out=q_j)
+            return q.add_(b.view(n, 1)), hidden
         else:
             h = torch.baddbmm(b, h, w)
     return h.squeeze(-1), hidden
@@ -404,7 +542,19 @@ def stacked_mlp_backward(
     for i in range(n_layers - 1, -1, -1):
         h_in = hidden[i]
         if param_grads:
-            d_weights.append(torch.bmm(h_in.transpose(1, 2), g))
+            if g.shape[2] == 1:  # one output unit: n matrix-vector products
+                n = g.shape[0]
+                d_w = torch.empty((n, h_in.shape[2], 1), dtype=g.dtype, device=g.device)
+                for h_j, g_j, d_j in zip(
+                    h_in.transpose(1, 2).unbind(),
+                    g.view(n, -1).unbind(),
+                    d_w.view(n, -1).unbind(),
+                    strict=True,
+                ):
+                    torch.mv(h_j, g_j, out=d_j)
+                d_weights.append(d_w)
+            else:
+                d_weights.append(torch.bmm(h_in.transpose(1, 2), g))
             d_biases.append(g.sum(1, keepdim=True))
         if i > 0:
             w_t = weights[i].transpose(1, 2)
@@ -518,23 +668,40 @@ class _ReLUMLP(torch.autograd.Function):
         n_layers = ctx.n_layers
         hidden, weights = saved[:n_layers], saved[n_layers:]
         needs = ctx.needs_input_grad
-        grads: list[torch.Tensor | None] = [None] * (1 + 2 * n_layers)
-        # lowest[i]: whether anything at layer i or below (or x) needs a gradient.
-        lowest = [needs[0]]
-        for i in range(n_layers):
-            lowest.append(lowest[-1] or needs[1 + 2 * i] or needs[2 + 2 * i])
-        g = grad_out
-        for i in range(n_layers - 1, -1, -1):
-            h_in = hidden[i]
-            if needs[1 + 2 * i]:
-                grads[1 + 2 * i] = torch.mm(g.t(), h_in)
-            if needs[2 + 2 * i]:
-                grads[2 + 2 * i] = g.sum(0)
-            if not lowest[i]:
-                break
-            if i > 0:
-                g = torch.mm(g, weights[i])
-                g = _THRESHOLD_BACKWARD(g, h_in, 0.0, grad_input=g)  # ReLU mask, in place
-            else:
-                grads[0] = torch.mm(g, weights[0])
-        return tuple(grads)
+        return tuple(relu_mlp_backward(hidden, weights, grad_out, needs))
+
+
+def relu_mlp_backward(
+    hidden: Sequence[torch.Tensor],
+    weights: Sequence[torch.Tensor],
+    grad_out: torch.Tensor,
+    needs: Sequence[bool],
+) -> list[torch.Tensor | None]:
+    """Gradients of ``sum(grad_out * out)`` for :func:`relu_mlp_forward`'s ``out``.
+
+    ``needs`` (length ``1 + 2 L``) says which of ``(x, W_0, b_0, W_1, ...)`` need a gradient;
+    returns a list of the same length (None where not needed): ``dW_l = g_l^T h_{l-1}``,
+    ``db_l = sum_B g_l``, ``g_{l-1} = (g_l W_l) * [h_{l-1} > 0]`` (mask applied in place) and
+    ``dx = g_1 W_1``; the backward stops at the lowest layer that still needs one.
+    """
+    n_layers = len(weights)
+    grads: list[torch.Tensor | None] = [None] * (1 + 2 * n_layers)
+    # lowest[i]: whether anything at layer i or below (or x) needs a gradient.
+    lowest = [needs[0]]
+    for i in range(n_layers):
+        lowest.append(lowest[-1] or needs[1 + 2 * i] or needs[2 + 2 * i])
+    g = grad_out
+    for i in range(n_layers - 1, -1, -1):
+        h_in = hidden[i]
+        if needs[1 + 2 * i]:
+            grads[1 + 2 * i] = torch.mm(g.t(), h_in)
+        if needs[2 + 2 * i]:
+            grads[2 + 2 * i] = g.sum(0)
+        if not lowest[i]:
+            break
+        if i > 0:
+            g = torch.mm(g, weights[i])
+            g = _THRESHOLD_BACKWARD(g, h_in, 0.0, grad_input=g)  # ReLU mask, in place
+        else:
+            grads[0] = torch.mm(g, weights[0])
+    return grads

@@ -45,11 +45,18 @@ bootstraps like any other (see :mod:`mlprl.rl.buffer`).
 
 Speed (docs/performance-sac.md): stacked twin critics with a hand-written backward, called
 directly (no autograd engine) in the critic step and the actor loss; no critic weight gradients
-in the actor loss; the actor trunk, heads and squashed sample as single autograd nodes with
-hand-written backwards; fused Adam stepped through :func:`adam_step` (same kernels, without
-``Optimizer.step``'s Python bookkeeping); foreach Polyak; closed-form temperature gradient;
-actor parameters outside ``actor_params`` enter the actor forward as constants (so frozen
-modules cost no backward); one host sync per update (the metrics).
+in the actor loss, and its action gradient taken through each sample's minimising critic only
+(:meth:`~mlprl.rl.networks.TwinQ.min_action_grads`); the actor trunk, heads and squashed sample
+as single autograd nodes with hand-written backwards; fused Adam stepped through
+:func:`adam_step` (same kernels, without ``Optimizer.step``'s Python bookkeeping); foreach
+Polyak; closed-form temperature gradient; actor parameters outside ``actor_params`` enter the
+actor forward as constants (so frozen modules cost no backward); one host sync per update (the
+metrics). For the default actor with every part trained (no critic-input hook, no extra loss)
+the whole update runs without autograd (:meth:`SAC._update_direct`): the actor is evaluated
+once on ``cat(s, s')`` (steps 1 and 3 use the same actor, before step 4's Adam step) and
+differentiated by hand (:meth:`~mlprl.rl.networks.SquashedGaussianActor.param_grads`); the
+noise is drawn in the same order as in the general path, so both give the same values (tests
+compare them in float64).
 """
 
 from __future__ import annotations
@@ -87,23 +94,95 @@ _FAST_ADAM = _torch_minor(torch.__version__) >= (2, 13) and hasattr(torch, "_fus
 2.13-2.14 (the versions tested); other versions use ``Optimizer.step()``."""
 
 
-def adam_step(optimizer: torch.optim.Adam) -> None:
-    """``optimizer.step()`` of a ``fused=True`` Adam, without its Python bookkeeping.
+def _step_block(
+    optimizer: torch.optim.Adam, params: list[torch.Tensor], steps: list[torch.Tensor]
+) -> torch.Tensor | None:
+    """One tensor whose elements are the step counts ``steps`` of ``params`` (a param group),
+    so that one ``add_`` advances them all (a foreach add on CPU scalars is a loop of
+    per-tensor adds, ~15 per SAC update).
 
-    Calls the same kernels as ``torch.optim.Adam.step`` (``_foreach_add_`` on the step counts,
-    then ``torch._fused_adam_``) on the optimiser's own state tensors, so the result is bit for
-    bit that of ``step()`` and the optimiser's ``state_dict`` stays valid. ``step()`` itself is
-    used whenever the fast path does not apply: the first step (state not created yet), a
-    parameter without gradient, non-float32 or non-CPU tensors, or options other than plain Adam
-    (amsgrad, maximize, weight decay, tensor learning rates, step hooks).
+    On first use (or when the state was replaced, e.g. by ``load_state_dict``) the counts are
+    copied into one 1-D tensor and each ``state[p]["step"]`` becomes a 0-d view of it: the
+    same values, dtype and device, so ``step()``, ``state_dict`` and checkpoints see ordinary
+    step tensors. Returns None (caller adds per tensor) if the counts differ or are not 0-d."""
+    cache = optimizer.__dict__.setdefault("_mlprl_step_blocks", {})
+    key = tuple(id(p) for p in params)
+    entry = cache.get(key)
+    if entry is not None and all(a is b for a, b in zip(entry[1], steps, strict=True)):
+        return entry[0]
+    first = steps[0]
+    if any(t.ndim != 0 or t.dtype != first.dtype or t.device != first.device for t in steps):
+        return None
+    if len(steps) > 1 and not bool((torch.stack(steps) == first).all()):
+        return None
+    block = torch.full((len(steps),), float(first), dtype=first.dtype, device=first.device)
+    views = [block[i] for i in range(len(steps))]
+    for p, view in zip(params, views, strict=True):
+        optimizer.state[p]["step"] = view
+    steps[:] = views
+    cache[key] = (block, views)
+    return block
+
+
+def adam_step(*optimizers: torch.optim.Adam) -> None:
+    """``optimizer.step()`` of each given ``fused=True`` Adam, without its Python bookkeeping.
+
+    Calls the same kernels as ``torch.optim.Adam.step`` (an add on the step counts, then
+    ``torch._fused_adam_``) on the optimisers' own state tensors, so the result is bit for bit
+    that of ``step()`` and each optimiser's ``state_dict`` stays valid. The kernel treats every
+    tensor on its own, so the groups of several optimisers with the same hyper-parameters are
+    stepped in one call. ``step()`` itself is used for an optimiser whenever the fast path does
+    not apply: the first step (state not created yet), a parameter without gradient,
+    non-float32 or non-CPU tensors, or options other than plain Adam (amsgrad, maximize, weight
+    decay, tensor learning rates, step hooks).
     """
+    merged: dict[tuple[float, float, float, float], list[list[torch.Tensor]]] = {}
+    for optimizer in optimizers:
+        calls = _fast_adam_calls(optimizer)
+        if calls is None:
+            optimizer.step()
+            continue
+        for group, params, grads, exp_avgs, exp_avg_sqs, steps in calls:
+            beta1, beta2 = group["betas"]
+            block = _step_block(optimizer, params, steps)
+            if block is None:
+                torch._foreach_add_(steps, 1)
+            else:
+                block.add_(1)
+            lists = merged.setdefault(
+                (group["lr"], beta1, beta2, group["eps"]), [[], [], [], [], []]
+            )
+            for acc, part in zip(lists, (params, grads, exp_avgs, exp_avg_sqs, steps), strict=True):
+                acc.extend(part)
+    for (lr, beta1, beta2, eps), (params, grads, exp_avgs, exp_avg_sqs, steps) in merged.items():
+        torch._fused_adam_(
+            params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            [],
+            steps,
+            amsgrad=False,
+            lr=lr,
+            beta1=beta1,
+            beta2=beta2,
+            weight_decay=0.0,
+            eps=eps,
+            maximize=False,
+            grad_scale=None,
+            found_inf=None,
+        )
+
+
+def _fast_adam_calls(optimizer: torch.optim.Adam) -> list[tuple[Any, ...]] | None:
+    """Per param group ``(group, params, grads, exp_avgs, exp_avg_sqs, steps)`` for
+    :func:`adam_step`'s direct kernel call, or None where ``step()`` must be used."""
     if (
         not _FAST_ADAM
         or optimizer._optimizer_step_pre_hooks
         or optimizer._optimizer_step_post_hooks
     ):
-        optimizer.step()
-        return
+        return None
     calls = []
     for group in optimizer.param_groups:
         if (
@@ -115,41 +194,20 @@ def adam_step(optimizer: torch.optim.Adam) -> None:
             or group["differentiable"]
             or isinstance(group["lr"], torch.Tensor)
         ):
-            optimizer.step()
-            return
+            return None
         params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
         for p in group["params"]:
             state = optimizer.state.get(p)
             grad = p.grad
             if grad is None or not state or p.dtype != torch.float32 or p.device.type != "cpu":
-                optimizer.step()
-                return
+                return None
             params.append(p)
             grads.append(grad)
             exp_avgs.append(state["exp_avg"])
             exp_avg_sqs.append(state["exp_avg_sq"])
             steps.append(state["step"])
         calls.append((group, params, grads, exp_avgs, exp_avg_sqs, steps))
-    for group, params, grads, exp_avgs, exp_avg_sqs, steps in calls:
-        beta1, beta2 = group["betas"]
-        torch._foreach_add_(steps, 1)
-        torch._fused_adam_(
-            params,
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            [],
-            steps,
-            amsgrad=False,
-            lr=group["lr"],
-            beta1=beta1,
-            beta2=beta2,
-            weight_decay=0.0,
-            eps=group["eps"],
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
-        )
+    return calls
 
 
 class SAC:
@@ -245,6 +303,10 @@ class SAC:
         self.actor_optimizer: torch.optim.Adam
         self.set_actor_params(self.actor.parameters() if actor_params is None else actor_params)
         self.num_updates = 0
+        self.direct_actor = True
+        """Use the autograd-free update (:meth:`_update_direct`) where it applies: the default
+        actor with all its parameters trained, no critic-input hook, no extra loss, actor and
+        critics both trained. False forces the general path (same values; tests compare)."""
 
     # ------------------------------------------------------------------ parameters and optimisers
     def _adam(self, params: Sequence[torch.Tensor]) -> torch.optim.Adam:
@@ -286,7 +348,8 @@ class SAC:
                 "actor_params must name at least one parameter; use train_actor=False instead"
             )
         self._actor_params = params
-        self._frozen_actor = [p for p in self.actor.parameters() if id(p) not in seen]
+        self._all_actor_params = list(self.actor.parameters())
+        self._frozen_actor = [p for p in self._all_actor_params if id(p) not in seen]
         self.actor_optimizer = self._adam(params)
 
     @contextlib.contextmanager
@@ -376,6 +439,16 @@ class SAC:
         if actor_params is not None and not self._same_actor_params(actor_params):
             self.set_actor_params(actor_params)
         train_alpha = train_alpha and self.config.autotune_alpha
+        if (
+            train_actor
+            and train_critic
+            and extra_actor_loss is None
+            and self.critic_obs_fn is None
+            and self.direct_actor
+            and type(self.actor) is SquashedGaussianActor
+            and not self._frozen_actor
+        ):
+            return self._update_direct(batch, train_alpha)
         cfg = self.config
         metrics: dict[str, torch.Tensor] = {}
         log_alpha = self.log_alpha.detach().clone()  # the value before this update's step
@@ -434,10 +507,12 @@ class SAC:
                 q_min, argmin = q_pi.min(0)
                 n = q_min.shape[0]
                 actor_loss = (alpha * log_pi - q_min).mean()
-                grad_q = torch.zeros_like(q_pi).scatter_(0, argmin.unsqueeze(0), -1.0 / n)
-                grad_obs, grad_action = self.critic.input_grads(
-                    saved, grad_q, obs=critic_obs.requires_grad
-                )
+                if critic_obs.requires_grad:
+                    grad_q = torch.zeros_like(q_pi).scatter_(0, argmin.unsqueeze(0), -1.0 / n)
+                    grad_obs, grad_action = self.critic.input_grads(saved, grad_q, obs=True)
+                else:  # each sample through its minimising critic only
+                    grad_obs = None
+                    grad_action = self.critic.min_action_grads(saved, argmin, -1.0 / n)
                 del saved
             pairs = [(pi_action, grad_action), (log_pi, (alpha / n).expand_as(log_pi))]
             if grad_obs is not None:
@@ -463,6 +538,76 @@ class SAC:
         if train_critic:
             with torch.no_grad():
                 torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
+
+        self.num_updates += 1
+        out = dict(zip(metrics, torch.stack(list(metrics.values())).tolist(), strict=True))
+        for k, v in out.items():
+            if not np.isfinite(v):
+                raise FloatingPointError(f"SAC update {self.num_updates}: {k} is {v}")
+        return out
+
+    def _update_direct(self, batch: Batch, train_alpha: bool) -> dict[str, float]:
+        """:meth:`update` of the default actor with every part trained, without autograd.
+
+        The same steps and values as the general path (tests compare them): the actor is
+        evaluated once on ``cat(s, s')`` (it is the same actor for the actor loss and the
+        target, both taken before the actor step), with the noise drawn as the general path
+        draws it (``s`` rows first, then ``s'`` rows, from the learner's generator), and its
+        gradient is taken by :meth:`SquashedGaussianActor.param_grads` on the ``s`` rows.
+        """
+        cfg = self.config
+        actor = self.actor
+        metrics: dict[str, torch.Tensor] = {}
+        log_alpha = self.log_alpha.detach().clone()
+        alpha = log_alpha.exp()
+        metrics["charts/alpha"] = alpha
+        obs, next_obs = batch.obs, batch.next_obs
+        n = obs.shape[0]
+        eps = torch.empty((2 * n, self.action_dim), dtype=obs.dtype, device=obs.device)
+        eps[:n].normal_(generator=self.generator)
+        eps[n:].normal_(generator=self.generator)
+        with torch.no_grad():
+            both = torch.cat((obs, next_obs))
+            actions, log_probs, actor_saved = actor.sample_saved(both, eps)
+            pi_action, next_action = actions[:n], actions[n:]
+            log_pi, next_log_pi = log_probs[:n], log_probs[n:]
+            metrics["values/log_pi"] = log_pi.mean()
+
+            if train_alpha:  # its Adam step is taken with the actor's (one kernel call)
+                shifted = metrics["values/log_pi"] + self.target_entropy
+                self.log_alpha.grad = -shifted
+                metrics["losses/alpha"] = -log_alpha * shifted
+
+            # critics: y = r + gamma (1 - d) (min_j Q'_j(s', a') - alpha log pi(a'|s'))
+            next_q = self.critic_target(next_obs, next_action).min(0).values
+            soft_v = next_q - alpha * next_log_pi
+            target = batch.rewards + torch.where(batch.terminated > 0.5, 0.0, cfg.gamma * soft_v)
+            q, saved = self.critic.forward_saved(obs, batch.actions)
+            td_error = q - target.unsqueeze(0)
+            metrics["losses/critic"] = 0.5 * td_error.square().mean(1).sum()
+            metrics["values/q"] = q.mean()
+            grads = self.critic.param_grads(saved, td_error / td_error.shape[1])
+            del saved
+            for param, grad in zip(self._critic_params, grads, strict=True):
+                param.grad = grad
+            adam_step(self.critic_optimizer)
+
+            # actor: J = mean(alpha log pi - min_j Q_j(s, a~)) through the updated critics
+            q_pi, saved = self.critic.forward_saved(obs, pi_action)
+            q_min, argmin = q_pi.min(0)
+            metrics["losses/actor"] = (alpha * log_pi - q_min).mean()
+            grad_action = self.critic.min_action_grads(saved, argmin, -1.0 / n)
+            del saved
+            grads = actor.param_grads(actor_saved, grad_action, alpha / n, rows=n)
+            del actor_saved
+            for param, grad in zip(self._all_actor_params, grads, strict=True):
+                param.grad = grad
+            if train_alpha:
+                adam_step(self.actor_optimizer, self.alpha_optimizer)
+            else:
+                adam_step(self.actor_optimizer)
+
+            torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
 
         self.num_updates += 1
         out = dict(zip(metrics, torch.stack(list(metrics.values())).tolist(), strict=True))
