@@ -166,6 +166,104 @@ def test_residual_stage_critic_warmup_freezes_residual_and_alpha() -> None:
     assert "log_alpha" in _changed(snaps["warm"], snaps["end"])
 
 
+def test_residual_learning_rate_sets_the_residual_modules_step_size(tmp_path) -> None:
+    """``residual_learning_rate``: the residual stage's actor Adam uses it (critic and alpha keep
+    sac.learning_rate), and the first residual update moves each weight by at most that step size
+    (Adam's bias-corrected first step is lr * g / (|g| + eps), so |change| <= lr, and close to lr
+    for any weight with |g| >> eps; tolerance 2.5e-7 = two float32 ulps at |w| = 1, the rounding
+    of the stored weights). The rate survives a checkpoint round trip."""
+    lr = 1e-4
+    method, facs = _method(level_steps=(60, 40), filter_steps=30, ladder=(6, 8),
+                           residual_critic_warmup=0.0, residual_learning_rate=lr)
+    snaps, lrs = {}, {}
+
+    def cb(ev):
+        if ev.type == "stage_start":
+            lrs[ev.stage] = [g["lr"] for g in method.learner.actor_optimizer.param_groups]
+        if ev.type == "stage_start" and ev.stage == 2:
+            snaps["start"] = _snapshot(method)
+        if ev.type == "step" and ev.stage == 2 and method.stage_step == 1:
+            snaps["first"] = _snapshot(method)
+            return False  # stop after the residual stage's first update
+
+    method.train(cb)
+    assert lrs[1] == [1e-3] and lrs[2] == [lr]
+    assert [g["lr"] for g in method.learner.critic_optimizer.param_groups] == [1e-3]
+    deltas = [
+        (snaps["first"][k] - snaps["start"][k]).abs().max().item()
+        for k in snaps["start"]
+        if k.startswith("policy.residuals.0")
+    ]
+    assert deltas and max(deltas) <= lr + 2.5e-7
+    assert max(deltas) > 0.5 * lr
+    method.save(tmp_path / "ck")
+    again = load_method(tmp_path / "ck", facs)
+    assert [g["lr"] for g in again.learner.actor_optimizer.param_groups] == [lr]
+
+
+def test_stage_gate_keeps_or_drops_each_new_module(tmp_path) -> None:
+    """Stage gate (``stage_gate_episodes``), real rollouts on the toy ladder: at the end of the
+    filter and residual stages the timeline records both mean returns, the verdict follows
+    ``kept == (with >= without)``, a dropped filter is bypassed (the step-2 policy then acts
+    exactly as step 1) and a dropped residual module is back at its no-op start (step 3 acts
+    exactly as step 2); the gate's rollouts are counted in the stage's lattice updates; the
+    bypass flags survive a checkpoint round trip."""
+    method, facs = _method(level_steps=(60, 40), filter_steps=30, ladder=(6, 8),
+                           stage_gate_episodes=2)
+    notes = []
+    method.train(lambda ev: notes.append(ev.reason) if ev.type == "stage_end" else None)
+    timeline = method.stage_timeline
+    assert "gate" not in timeline[0]
+    for entry in timeline[1:]:
+        gate = entry["gate"]
+        assert gate["episodes"] == 2 and gate["lattice_updates"] > 0
+        assert math.isfinite(gate["return_with"]) and math.isfinite(gate["return_without"])
+        assert gate["kept"] == (gate["return_with"] >= gate["return_without"])
+        assert entry["lattice_updates"] > gate["lattice_updates"]
+    assert notes[0] == "budget" and all(n.startswith("budget; gate: ") for n in notes[1:])
+    obs = torch.as_tensor(
+        np.stack([method.layout.flatten(facs[1]().reset(seed=s)[0]) for s in range(4)])
+    )
+    pol = method.policy
+    with torch.no_grad():
+        a1, a2, a3 = (pol.deterministic(obs, f, r) for f, r in ((0, 0), (1, 0), (1, 1)))
+    assert bool(pol.filter_bypassed[0]) == (not timeline[1]["gate"]["kept"])
+    if not timeline[1]["gate"]["kept"]:
+        assert torch.equal(a1, a2)
+    if not timeline[2]["gate"]["kept"]:
+        assert torch.equal(a2, a3)
+    method.save(tmp_path / "ck")
+    again = load_method(tmp_path / "ck", facs)
+    assert torch.equal(again.policy.filter_bypassed, pol.filter_bypassed)
+
+
+def test_stage_gate_drops_a_module_that_lowers_the_return(monkeypatch) -> None:
+    """With the gate's rollouts replaced by fixed returns (the new module always worse), the
+    filter ends bypassed and the residual module reset: step 2 == step 1 and step 3 == step 2,
+    bit for bit, and the reset residual's mean head is exactly zero."""
+    from mlprl.rl.progressive import ProgressiveSAC
+
+    def fake(self, env, seeds, n_f, n_r):  # noqa: ARG001
+        with_new = (n_r == 1) or (n_r == 0 and not bool(self.policy.filter_bypassed[0]))
+        return (-2.0 if with_new else -1.0), 7
+
+    monkeypatch.setattr(ProgressiveSAC, "_gate_return", fake)
+    method, facs = _method(level_steps=(60, 40), filter_steps=30, ladder=(6, 8),
+                           stage_gate_episodes=3)
+    method.train()
+    pol = method.policy
+    assert bool(pol.filter_bypassed[0])
+    assert [e["gate"]["kept"] for e in method.stage_timeline[1:]] == [False, False]
+    assert [e["gate"]["lattice_updates"] for e in method.stage_timeline[1:]] == [14, 14]
+    assert torch.count_nonzero(pol.residuals[0].mean_head.weight) == 0
+    obs = torch.as_tensor(
+        np.stack([method.layout.flatten(facs[1]().reset(seed=s)[0]) for s in range(4)])
+    )
+    with torch.no_grad():
+        a1, a2, a3 = (pol.deterministic(obs, f, r) for f, r in ((0, 0), (1, 0), (1, 1)))
+    assert torch.equal(a1, a2) and torch.equal(a2, a3)
+
+
 def test_buffer_kept_within_a_resolution_and_cleared_on_a_change(full_run) -> None:
     """At the start of a filter stage (new level) the buffer is empty; at the start of the
     following residual stage (same level) it holds exactly the filter stage's transitions."""
@@ -327,6 +425,10 @@ def test_invalid_inputs_raise_value_error() -> None:
         )
     with pytest.raises(ValueError, match="residual_critic_warmup"):
         _config(residual_critic_warmup=1.0)
+    with pytest.raises(ValueError, match="residual_learning_rate"):
+        _config(residual_learning_rate=0.0)
+    with pytest.raises(ValueError, match="stage_gate_episodes"):
+        _config(stage_gate_episodes=-1)
     with pytest.raises(ValueError, match="loss_weight"):
         from mlprl.rl.api import FilterConfig
 

@@ -269,6 +269,10 @@ class ProgressiveSettings(_Section):
     """Initial pre-squash log std of a new residual module (its mean starts at exactly 0)."""
     residual_critic_warmup: float = Field(0.25, ge=0.0, lt=1.0)
     """Share of each residual stage (steps, or wall time under wall budgets) in which only the critics train before the residual module and alpha do (critic burn-in)."""
+    residual_learning_rate: float | None = Field(None, gt=0.0, le=1.0)
+    """Adam step size of each residual module; null = sac.learning_rate (critic and alpha keep sac.learning_rate)."""
+    stage_gate_episodes: int = Field(0, ge=0, le=1000)
+    """Stage gate: deterministic episodes comparing the policy with and without each filter / residual stage's new module at its end; a module that lowers the mean return is dropped (not in the paper; 0 = off)."""
     critic_input: Literal["filtered", "raw"] = "filtered"
     """What the critic sees: the fully filtered state (the paper) or the raw window."""
     plateau: PlateauSettings = Field(default_factory=PlateauSettings)

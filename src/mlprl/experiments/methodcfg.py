@@ -75,6 +75,8 @@ def _base_config(cfg: ExperimentConfig, n_levels: int):
         filter=filt,
         residual_init_log_std=cfg.progressive.residual_init_log_std,
         residual_critic_warmup=cfg.progressive.residual_critic_warmup,
+        residual_learning_rate=cfg.progressive.residual_learning_rate,
+        stage_gate_episodes=cfg.progressive.stage_gate_episodes,
         critic_input=cfg.progressive.critic_input,
         plateau=plateau,
         pid=pid,

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import abc
 import json
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -212,6 +213,18 @@ class MethodConfig:
     2018). At a resolution change the critic has only seen coarse-level data (it is frozen in the
     filter stage), and a residual actor updated at once follows its errors away from the good
     coarse policy. 0 = the residual module trains from the first update. Allowed: [0, 1)."""
+    residual_learning_rate: float | None = None
+    """Adam step size of each residual module (the critic and alpha keep sac.learning_rate);
+    None = sac.learning_rate. The residual stage fine-tunes a good coarse policy through a critic
+    that is still adapting to the new level, and Adam moves every weight by about the step size
+    per update whatever the gradient's size, so a fresh residual module at the base stage's rate
+    drifts the actions within a few hundred updates (docs/method.md). Allowed: > 0 or None."""
+    stage_gate_episodes: int = 0
+    """Progressive only: deterministic episodes of the stage gate run when each filter or residual
+    stage ends (the policy with and without the stage's new module, same reset seeds; a module
+    that lowers the mean return is dropped: a filter bypassed, a residual module reset to its
+    no-op start). Not in the paper; 0 = off. Its simulation cost counts as training time.
+    Allowed: >= 0."""
     critic_input: Literal["filtered", "raw"] = "filtered"
     """What the critic's state input is: the fully filtered state s^1 = F(...F(s^p)) + s^i (the
     paper) or the raw window + s^i. See docs/method.md."""
@@ -263,6 +276,19 @@ class MethodConfig:
             "MethodConfig.residual_critic_warmup",
             "[0, 1)",
             self.residual_critic_warmup,
+        )
+        _check(
+            self.residual_learning_rate is None
+            or (math.isfinite(self.residual_learning_rate) and self.residual_learning_rate > 0),
+            "MethodConfig.residual_learning_rate",
+            "> 0 or None",
+            self.residual_learning_rate,
+        )
+        _check(
+            self.stage_gate_episodes >= 0,
+            "MethodConfig.stage_gate_episodes",
+            ">= 0",
+            self.stage_gate_episodes,
         )
         lo, hi = self.sac.log_std_bounds
         _check(

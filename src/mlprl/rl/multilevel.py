@@ -20,7 +20,11 @@ deterministic action ``tanh(sum mu)`` unchanged bit for bit and the variance pra
 unchanged (exp(2 * -5) = 4.5e-5 added), while the variance stays trainable.
 
 All modules of all levels exist from construction (the checkpoint layout never changes);
-``n_filters`` and ``n_residuals`` (saved buffers) say how many are active.
+``n_filters`` and ``n_residuals`` (saved buffers) say how many are active. A filter can be
+bypassed (``filter_bypassed``, a saved buffer; set by the progressive trainer's stage gate when
+a filter stage made the policy worse): it then passes its input through unchanged, so the level
+below sees the window as is and that level's residual module sees only ``0 + s^i``. A residual
+module can be reset to its initial no-op state (:meth:`reset_residual`).
 """
 
 from __future__ import annotations
@@ -79,18 +83,18 @@ class MultiLevelPolicy(nn.Module):
             SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds)
             for _ in range(n_levels - 1)
         )
-        with torch.no_grad():
-            for res in self.residuals:
-                res.mean_head.weight.zero_()
-                res.mean_head.bias.zero_()
-                res.log_std_head.weight.zero_()
-                res.log_std_head.bias.fill_(residual_init_log_std)
         self.filters = nn.ModuleList(
             AutoEncoderFilter(layout.proprio_dim, bottleneck_dim, filter_hidden_sizes)
             for _ in range(n_levels - 1)
         )
         self.register_buffer("n_filters", torch.zeros((), dtype=torch.long))
         self.register_buffer("n_residuals", torch.zeros((), dtype=torch.long))
+        self.register_buffer("filter_bypassed", torch.zeros(n_levels - 1, dtype=torch.bool))
+        self._residual_init_log_std = float(residual_init_log_std)
+        self._identity = nn.Identity()
+        with torch.no_grad():
+            for k in range(1, n_levels):
+                self.reset_residual(k)
 
     # ------------------------------------------------------------------ active modules
     def set_active(self, n_filters: int, n_residuals: int) -> None:
@@ -103,6 +107,30 @@ class MultiLevelPolicy(nn.Module):
             )
         self.n_filters.fill_(n_filters)
         self.n_residuals.fill_(n_residuals)
+
+    def set_filter_bypassed(self, j: int, bypassed: bool) -> None:
+        """Make ``filters[j]`` (level j+1 -> j) pass its input through unchanged, or undo that."""
+        if not 0 <= j < self.n_levels - 1:
+            raise ValueError(f"filter index must be in [0, {self.n_levels - 2}], got {j}")
+        self.filter_bypassed[j] = bool(bypassed)
+
+    @torch.no_grad()
+    def reset_residual(self, k: int) -> None:
+        """Return the residual module of level ``k`` (1-based) to its initial no-op state: mean
+        head exactly zero, log-std head constant ``residual_init_log_std`` (its hidden layers are
+        kept; with zero heads they do not affect the output)."""
+        if not 1 <= k <= self.n_levels - 1:
+            raise ValueError(f"residual level must be in [1, {self.n_levels - 1}], got {k}")
+        res = self.residuals[k - 1]
+        res.mean_head.weight.zero_()
+        res.mean_head.bias.zero_()
+        res.log_std_head.weight.zero_()
+        res.log_std_head.bias.fill_(self._residual_init_log_std)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:  # noqa: ANN001
+        # checkpoints written before filter bypassing existed have no such buffer: none bypassed
+        state_dict.setdefault(prefix + "filter_bypassed", torch.zeros_like(self.filter_bypassed))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @property
     def active(self) -> tuple[int, int]:
@@ -118,7 +146,9 @@ class MultiLevelPolicy(nn.Module):
         """``hats`` of :func:`mlprl.rl.filters.filter_chain` for the active (or given) filters."""
         f = self.active[0] if n_filters is None else n_filters
         window, _ = self._split(obs)
-        return filter_chain(window, self.filters[:f])
+        bypassed = self.filter_bypassed.tolist()
+        chain = [self._identity if bypassed[j] else self.filters[j] for j in range(f)]
+        return filter_chain(window, chain)
 
     def gaussian_params(
         self, obs: torch.Tensor, n_filters: int | None = None, n_residuals: int | None = None

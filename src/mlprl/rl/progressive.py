@@ -23,7 +23,14 @@ of environment steps at one ladder level, with one SAC learner and one replay bu
    J_A = J_pi + omega_F J_F, J_pi through the frozen policy modules and frozen critic, alpha
    frozen; then ``residual`` — the new residual module and the critic (and alpha) train, every
    filter and earlier module frozen; during the first ``residual_critic_warmup`` share of the
-   stage only the critic trains (critic burn-in on the new level's data, see docs/method.md).
+   stage only the critic trains (critic burn-in on the new level's data, see docs/method.md);
+   the residual module's Adam uses ``residual_learning_rate`` when one is set.
+
+Optional stage gate (``stage_gate_episodes`` > 0; not in the paper, off by default): when a filter
+or residual stage ends, the policy with and without its new module is evaluated on a few
+deterministic episodes at that level, and a module that lowers the mean return is dropped (a
+filter bypassed, a residual module reset to its no-op start), so a stage cannot leave the policy
+worse than it found it on those episodes (docs/method.md).
 
 What the critic sees (``MethodConfig.critic_input``): by default, as in the paper, the fully
 filtered state ``s^1 = F_0(...F_{L-1}(s^p)) + s^i``. At level 0 this is the raw coarse window,
@@ -189,6 +196,10 @@ class StagedSACTrainer(Method):
         """Keyword arguments of :meth:`SAC.update` for the stage."""
         return {}
 
+    def _stage_end_note(self, plan: StagePlan) -> str | None:
+        """Work done when a stage ends, before its end event (a one-line note for it, or None)."""
+        return None
+
     _method_names: tuple[str, ...] = ()
     """Manifest method names :meth:`load` accepts."""
 
@@ -291,7 +302,9 @@ class StagedSACTrainer(Method):
         entry = self.stage_timeline[-1]
         entry["end_step"] = self.global_step
         entry["end_reason"] = reason
-        self._emit(StageEvent(self.global_step, i, plan.kind, plan.level, "stage_end", reason))
+        note = self._stage_end_note(plan)
+        shown = reason if note is None else f"{reason}; {note}"
+        self._emit(StageEvent(self.global_step, i, plan.kind, plan.level, "stage_end", shown))
         if (
             reason == "wall"
             and self.config.wall_budget_s is not None
@@ -480,6 +493,10 @@ class StagedSACTrainer(Method):
         self._obs = None
 
 
+GATE_MAX_EPISODE_STEPS = 10_000
+"""Step cap of one stage-gate episode (for environments without a time limit)."""
+
+
 class ProgressiveSAC(StagedSACTrainer):
     """Multi-level progressive SAC (Algorithm 1; see the module docstring)."""
 
@@ -553,6 +570,10 @@ class ProgressiveSAC(StagedSACTrainer):
             raise ValueError(f"unknown stage kind {plan.kind!r} for the progressive method")
         if [id(p) for p in params] != [id(p) for p in self.learner.actor_params]:
             self.learner.set_actor_params(params)
+            if plan.kind == "residual" and self.config.residual_learning_rate is not None:
+                # a fresh Adam per stage: its lr is saved in its state dict for resumes
+                for group in self.learner.actor_optimizer.param_groups:
+                    group["lr"] = self.config.residual_learning_rate
 
     def _in_critic_warmup(self, plan: StagePlan) -> bool:
         """True while a residual stage is in its critic-only share (``residual_critic_warmup``)."""
@@ -576,6 +597,86 @@ class ProgressiveSAC(StagedSACTrainer):
             return f.loss_weight * policy.filter_loss(obs, f.level_gamma)
 
         return {"train_critic": False, "train_alpha": False, "extra_actor_loss": extra}
+
+    # ------------------------------------------------------------------ stage gate
+    def _stage_end_note(self, plan: StagePlan) -> str | None:
+        n = self.config.stage_gate_episodes
+        if n <= 0 or plan.kind not in ("filter", "residual"):
+            return None
+        return self._gate(plan, n)
+
+    def _gate(self, plan: StagePlan, episodes: int) -> str:
+        """The stage gate (``MethodConfig.stage_gate_episodes``): compare the policy with and
+        without the module this stage trained on ``episodes`` deterministic episodes at the
+        stage's level (the same reset seeds for both: common random numbers) and drop the module
+        when it lowers the mean return: a filter is bypassed, a residual module reset to its
+        initial no-op. Its simulation cost counts as training (wall time, lattice updates)."""
+        level, policy = plan.level, self.policy
+        entry = self.stage_timeline[-1]
+        t0 = time.perf_counter()
+        env = self._ensure_env(level)
+        seeds = np.random.default_rng([self.config.seed, 7919, self.stage_index]).integers(
+            2**31 - 1, size=episodes
+        )
+        n_f, n_r = policy.active
+        if plan.kind == "filter":
+            new, lat_new = self._gate_return(env, seeds, n_f, n_r)
+            policy.set_filter_bypassed(level - 1, True)
+            old, lat_old = self._gate_return(env, seeds, n_f, n_r)
+            keep = new >= old
+            policy.set_filter_bypassed(level - 1, not keep)
+            what = "filter"
+        else:
+            new, lat_new = self._gate_return(env, seeds, n_f, n_r)
+            old, lat_old = self._gate_return(env, seeds, n_f, n_r - 1)
+            keep = new >= old
+            if not keep:
+                policy.reset_residual(level)
+            what = "residual module"
+        lattice = lat_new + lat_old
+        self._obs = None  # the training episode in this env was interrupted
+        dt = time.perf_counter() - t0
+        self._train_wall_s += dt
+        entry["wall_s"] += dt
+        entry["lattice_updates"] += lattice
+        self.lattice_updates_total += lattice
+        entry["gate"] = {
+            "episodes": int(episodes),
+            "return_with": new,
+            "return_without": old,
+            "kept": bool(keep),
+            "wall_s": dt,
+            "lattice_updates": lattice,
+        }
+        verdict = "kept" if keep else ("bypassed" if plan.kind == "filter" else "reset")
+        return (
+            f"gate: {what} {verdict}, mean return {new:.4g} with vs {old:.4g} without"
+            f" over {episodes} episodes"
+        )
+
+    @torch.no_grad()
+    def _gate_return(
+        self, env: gym.Env, seeds: np.ndarray, n_f: int, n_r: int
+    ) -> tuple[float, int]:
+        """Mean return of the deterministic policy with ``n_f`` filters and ``n_r`` residual
+        modules over one episode per seed, and the lattice updates spent. An episode ends on
+        termination or truncation, or after ``GATE_MAX_EPISODE_STEPS`` steps."""
+        device = self.learner.device
+        returns, lattice = [], 0
+        for seed in seeds:
+            obs, info = env.reset(seed=int(seed))
+            lattice += int(info.get("lattice_updates", 0))
+            total = 0.0
+            for _ in range(GATE_MAX_EPISODE_STEPS):
+                x = torch.as_tensor(self.layout.flatten(obs), device=device).unsqueeze(0)
+                action = self.policy.deterministic(x, n_f, n_r)[0].cpu().numpy()
+                obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
+                lattice += int(info.get("lattice_updates", 0))
+                total += float(reward)
+                if terminated or truncated:
+                    break
+            returns.append(total)
+        return float(np.mean(returns)), lattice
 
     def policy_variants(self) -> dict[str, Callable[[dict[str, np.ndarray]], np.ndarray]]:
         n_f, n_r = self.policy.active
