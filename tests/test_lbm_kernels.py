@@ -21,6 +21,7 @@ import pytest
 
 from mlprl.lbm import LBM
 from mlprl.lbm.codegen import GENERATED_PATH, module_source
+from mlprl.lbm.stack import LINE_BYTES, aligned_zeros
 
 SHAPES = {"D2Q9": (12, 10), "D3Q19": (8, 7, 6), "D3Q27": (6, 5, 7)}
 COLLISIONS = ["bgk", "trt", "rbgk_smagorinsky"]
@@ -106,6 +107,46 @@ def test_3d_long_rows_match_numpy_oracle(lattice, shape):
                 np.testing.assert_allclose(
                     cpu.f, ref.f, rtol=0, atol=1e-12, err_msg=f"{collision} {config} {batch}"
                 )
+
+
+@pytest.mark.parametrize("lattice,shape,dtype,atol", [
+    ("D2Q9", (12, 64), np.float32, 1e-5),
+    ("D3Q19", (5, 4, 32), np.float64, 1e-12),
+    ("D3Q27", (4, 3, 16), np.float64, 1e-12),
+])
+def test_streaming_store_rows_match_numpy_oracle(lattice, shape, dtype, atol):
+    """The non-temporal-store row path (whole cache lines streamed to line-aligned rows; the
+    solver uses it from ``NT_MIN_BYTES`` on, forced here on small grids with
+    ``_nt_min_bytes = 0``): rows of 2 or 4 cache lines (first, middle and last-line cases), every
+    boundary kind (rows holding wall or solid nodes stay on the plain path, the others stream),
+    moving solids, forcing and a batch of 2 against the NumPy oracle. Tolerances as above:
+    1e-12 in float64, 1e-5 in float32."""
+    for collision in ("bgk", "rbgk_smagorinsky"):
+        for config in ("periodic", "channel", "pressure"):
+            for batch in (None, 2):
+                ref, _, _ = _build("numpy", lattice, collision, config, dtype=dtype, batch=batch,
+                                   shape=shape)
+                cpu, _, _ = _build("cpu", lattice, collision, config, dtype=dtype, batch=batch,
+                                   shape=shape)
+                cpu._nt_min_bytes = 0
+                # the streaming path's preconditions: line-aligned buffers, whole-line rows
+                assert cpu._f.ctypes.data % LINE_BYTES == 0
+                assert cpu._g.ctypes.data % LINE_BYTES == 0
+                assert (shape[-1] * np.dtype(dtype).itemsize) % LINE_BYTES == 0
+                ref.step(6)
+                cpu.step(6)
+                np.testing.assert_allclose(
+                    cpu.f, ref.f, rtol=0, atol=atol, err_msg=f"{collision} {config} {batch}"
+                )
+
+
+def test_aligned_zeros_is_line_aligned_and_zero():
+    """The solver's population buffers start on a cache line and are zero-filled."""
+    for shape, dtype in (((2, 9, 3, 1, 5), np.float32), ((1, 19, 2, 3, 7), np.float64)):
+        a = aligned_zeros(shape, dtype)
+        assert a.shape == shape and a.dtype == dtype and a.flags.c_contiguous
+        assert a.ctypes.data % LINE_BYTES == 0
+        assert not a.any()
 
 
 def test_float32_kernel_matches_oracle():

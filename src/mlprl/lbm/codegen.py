@@ -25,6 +25,9 @@ from .lattice import LATTICE_NAMES, get_lattice
 
 MODELS = ("bgk", "trt", "rbgk_smagorinsky")
 _AX = "xyz"
+#: items between the scratch rows of :func:`stream_row_source` (one cache line + 1 item is
+#: used): two 64-byte lines of float32, four of float64
+BUF_W = 32
 # constants tuple passed to every cell function, in this order
 CONSTS = ("one", "k3", "k45", "k15", "k9", "half", "cs2", "two", "omega", "omega_m", "tau0",
           "smag", "d3", "wc0", "wc1", "wc2", "wc3")
@@ -203,6 +206,70 @@ def row_source(name: str, model: str) -> str:
     return "\n".join(L) + "\n"
 
 
+def stream_row_source(name: str, model: str) -> str:
+    """Source of the streaming-store row function: a whole row, written line by line with
+    non-temporal stores (no read-for-ownership of the destination lines).
+
+    ``stream_<lattice>_<model>(s.., d.., g0, g1, g2, ends, buf, nz, has_force, k)``: the row's
+    cells are computed one cache line (``n = cells_per_line(d0)`` cells, a compile-time
+    constant) at a time into the scratch rows ``buf[i * BUF_W:]`` (L1-resident, a heap array of
+    the caller's chunk) and each line is copied to its destination row with one non-temporal
+    store. Needs ``nz % n == 0``, ``nz >= 2 n`` and line-aligned destination rows; the two end
+    nodes (wrapped ``z`` neighbours) are computed by the caller into ``ends[2 i + e]``
+    (``e = 0``: ``z = 0``, ``e = 1``: ``z = nz - 1``). Every line computes exactly ``n`` cells
+    with in-range reads (whole vectors, no scalar remainder): the first line computes cells
+    ``1..n`` into slots ``1..n`` (slot 0 takes the end node), the last computes
+    ``nz - n - 1..nz - 2`` into slots ``0..n - 1`` (slot ``n`` takes the other end node) and
+    is stored from slot 1.
+
+    Two details decide whether LLVM vectorises the loop (checked with ``inspect_asm``): the
+    scratch rows are ``BUF_W`` items apart, a literal (a runtime stride needs a run-time alias
+    check per pair of the q rows, and LLVM gives up), and the scratch is a ``noalias`` argument,
+    not a stack array (SROA splits a stack array into per-row slices addressed through
+    selects, which the vectoriser cannot analyse).
+    """
+    lat = get_lattice(name)
+    c = lat.c3
+    q = lat.q
+    tag = f"{name.lower()}_{model}"
+    srcs = ", ".join(f"s{i}" for i in range(q))
+    outs = ", ".join(f"d{i}" for i in range(q))
+    loads = ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', 'z - 1', 'z + 1')}]" for i in range(q))
+    store = "\n".join(f"                buf[{i * BUF_W} + p + j] = o[{i}]" for i in range(q))
+    L = ["@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)",
+         f"def stream_{tag}({srcs},",
+         f"        {outs}, g0, g1, g2, ends, buf, nz, has_force, k):",
+         "    n = cells_per_line(d0)",
+         "    nl = nz // n",
+         "    for line in range(nl):",
+         "        zl = line * n",
+         "        a = zl",
+         "        p = 0",
+         "        so = 0",
+         "        if line == 0:",
+         "            a = 1",
+         "            p = 1",
+         "        elif line == nl - 1:",
+         "            a = zl - 1",
+         "            so = 1",
+         "        if has_force:",
+         "            for j in range(n):",
+         "                z = a + j",
+         f"                o = cell_{tag}_f(({loads},), g0[z], g1[z], g2[z], k)",
+         store,
+         "        else:",
+         "            for j in range(n):",
+         "                z = a + j",
+         f"                o = cell_{tag}(({loads},), k)",
+         store,
+         "        if line == 0:"]
+    L += [f"            buf[{i * BUF_W}] = ends[{2 * i}]" for i in range(q)]
+    L += ["        if line == nl - 1:"]
+    L += [f"            buf[{i * BUF_W} + n] = ends[{2 * i + 1}]" for i in range(q)]
+    L += [f"        stream_line(d{i}, zl, buf, {i * BUF_W} + so)" for i in range(q)]
+    return "\n".join(L) + "\n"
+
+
 def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
     """Source of the fused CPU row kernel of one lattice x collision pair.
 
@@ -223,7 +290,7 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
     wfirst = [cls.index(k) if k in cls else 0 for k in range(4)]
     L = ["@njit(parallel=True, **_OPTS)",
          f"def step_{tag}(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,",
-         "        force, has_force, ci, cf, w, opp, prm, nchunks):",
+         "        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):",
          f'    """Fused pull stream-collide step, {name} {model} (generated)."""',
          "    nb = fo.shape[0]",
          "    nx = fo.shape[2]",
@@ -236,9 +303,20 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
          "         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],",
          f"         w[{wfirst[0]}], w[{wfirst[1]}], w[{wfirst[2]}], w[{wfirst[3]}])",
          "    zero = prm[P_ZERO]",
-         "    nrows = nb * nx * ny"]
+         "    nrows = nb * nx * ny",
+         # streaming (non-temporal) stores: whole aligned lines, large grids only
+         "    cpl = LINE_BYTES // fn.itemsize",
+         "    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0",
+         "          and fn.size * fn.itemsize >= nt_min_bytes)",
+         # per-chunk end-node values and line scratch of the streaming rows (one allocation)
+         # (rows padded to whole lines: two threads never write one line)
+         f"    evs = np.empty((nchunks, {-(-2 * q // BUF_W) * BUF_W}), dtype=fo.dtype)",
+         f"    lbs = np.empty((nchunks, {q * BUF_W}), dtype=fo.dtype)"]
     L += ["    for ch in prange(nchunks):",
-          f"        tmp = np.empty(({q}, 1), dtype=fo.dtype)"]
+          f"        tmp = np.empty(({q}, 1), dtype=fo.dtype)",
+          "        ev = evs[ch]",
+          "        evp = array_pointer(ev)",
+          "        lbp = array_pointer(lbs[ch])"]
     L += ["        r0 = ch * nrows // nchunks",
           "        r1 = (ch + 1) * nrows // nchunks",
           "        for r in range(r0, r1):",
@@ -260,7 +338,8 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
           "            fb = b if has_force else 0",
           "            fxr = x if has_force else 0",
           "            fyr = y if has_force else 0",
-          "            special = rowflag[b, x, y] != 0"]
+          "            special = rowflag[b, x, y] != 0",
+          "            stream = nt and not special"]
     for i in range(q):
         xi = _src_index(c[i, 0], "x", "xm", "xp")
         yi = _src_index(c[i, 1], "y", "ym", "yp")
@@ -299,18 +378,23 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
                f"{e}        o = {cell}_f(({loads('zm', 'zp')},), g0[z], g1[z], g2[z], k)",
                f"{e}    else:",
                f"{e}        o = {cell}(({loads('zm', 'zp')},), k)"]
-        out += [f"{e}    {store.format(i=i, i2=2 * i)} = o[{i}]" for i in range(q)]
+        out += [f"{e}    if stream:"]
+        out += [f"{e}        ev[{2 * i} + e] = o[{i}]" for i in range(q)]
+        out += [f"{e}    else:"]
+        out += [f"{e}        {store.format(i=i)} = o[{i}]" for i in range(q)]
         return out
 
     if not ptrs:
-        store = "\n".join(f"                    d{i}[z] = o[{i}]" for i in range(q))
-        L += ["            if has_force:",
-              "                for z in range(1, nz - 1):",
-              f"                    o = {cell}_f(({loads('z - 1', 'z + 1')},), g0[z], g1[z], g2[z], k)",
+        store = "\n".join(f"                        d{i}[z] = o[{i}]" for i in range(q))
+        L += ["            if not stream:",
+              "                if has_force:",
+              "                    for z in range(1, nz - 1):",
+              f"                        o = {cell}_f(({loads('z - 1', 'z + 1')},), g0[z], g1[z], g2[z],",
+              "                                         k)",
               store,
-              "            else:",
-              "                for z in range(1, nz - 1):",
-              f"                    o = {cell}(({loads('z - 1', 'z + 1')},), k)",
+              "                else:",
+              "                    for z in range(1, nz - 1):",
+              f"                        o = {cell}(({loads('z - 1', 'z + 1')},), k)",
               store]
         L += ends("            ", "d{i}[z]")
     else:
@@ -320,16 +404,35 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
         # (z bounds as computed ints: literal arguments would compile other specialisations.)
         call = (f"            row_{tag}({srcs},\n"
                 f"                {dsts}, g0, g1, g2, {{lo}}, {{hi}}, has_force, k)")
+        ind = "    "
         L += ["            z1 = min(nz, 1)",
               "            n = nz - 2",
-              "            if n >= VEC:",
+              "            if stream:",
+              "                pass",
+              "            elif n >= VEC:",
               "                zv = z1 + n - n % VEC",
-              "    " + call.format(lo="z1", hi="zv").replace("\n", "\n    "),
+              ind + call.format(lo="z1", hi="zv").replace("\n", "\n" + ind),
               "                if zv < nz - 1:",
-              "        " + call.format(lo="nz - 1 - VEC", hi="nz - 1").replace("\n", "\n        "),
+              2 * ind + call.format(lo="nz - 1 - VEC", hi="nz - 1").replace("\n", "\n" + 2 * ind),
               "            else:",
-              "    " + call.format(lo="z1", hi="nz - 1").replace("\n", "\n    ")]
+              ind + call.format(lo="z1", hi="nz - 1").replace("\n", "\n" + ind)]
         L += ends("            ", "d{i}[z]")
+    # streaming rows: the whole row through line buffers and non-temporal stores
+    L += ["            if stream:"]
+    if ptrs:
+        ps, pd, pg = srcs, dsts, "g0, g1, g2"
+    else:
+        for i in range(q):
+            xi = _src_index(c[i, 0], "x", "xm", "xp")
+            yi = _src_index(c[i, 1], "y", "ym", "yp")
+            L.append(f"                ps{i} = row_pointer(fo, b, {i}, {xi}, {yi})")
+            L.append(f"                pd{i} = row_pointer(fn, b, {i}, x, y)")
+        L += [f"                pg{a} = row_pointer(force, fb, {a}, fxr, fyr)" for a in range(3)]
+        ps = ", ".join(f"ps{i}" for i in range(q))
+        pd = ", ".join(f"pd{i}" for i in range(q))
+        pg = "pg0, pg1, pg2"
+    L += [f"                stream_{tag}({ps},",
+          f"                    {pd}, {pg}, evp, lbp, nz, has_force, k)"]
     L += [
           # rows holding a non-plain node: those nodes on the scalar path
           "            if special:",
@@ -337,7 +440,10 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
           "                    if ntype[b, x, y, z] != FLUID:",
           f"                        node_{tag}(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,",
           "                                   fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,",
-          "                                   k, px, py, pz)"]
+          "                                   k, px, py, pz)",
+          # this thread's streaming stores reach memory before the next step reads them
+          "        if nt:",
+          "            store_fence()"]
     return "\n".join(L) + "\n"
 
 
@@ -405,7 +511,16 @@ from .codes import (
     SOLID,
 )
 from .kernels_cpu import fix_node, gather_node
-from .stack import NoAliasCompiler, row_pointer
+from .stack import (
+    LINE_BYTES,
+    NoAliasCompiler,
+    array_address,
+    array_pointer,
+    cells_per_line,
+    row_pointer,
+    store_fence,
+    stream_line,
+)
 
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
@@ -430,6 +545,7 @@ def module_source(mode=_mode) -> str:
             parts.append("\n\n" + node_source(name, model))
             if mode(name) == "restrict":
                 parts.append("\n\n" + row_source(name, model))
+            parts.append("\n\n" + stream_row_source(name, model))
             parts.append("\n\n" + kernel_source(name, model, mode(name)))
     table = ["\n\nSTEP_KERNELS = {"]
     for name in LATTICE_NAMES:

@@ -31,7 +31,16 @@ from .codes import (
     SOLID,
 )
 from .kernels_cpu import fix_node, gather_node
-from .stack import NoAliasCompiler, row_pointer
+from .stack import (
+    LINE_BYTES,
+    NoAliasCompiler,
+    array_address,
+    array_pointer,
+    cells_per_line,
+    row_pointer,
+    store_fence,
+    stream_line,
+)
 
 
 _OPTS = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
@@ -167,9 +176,82 @@ def node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
     fn[b, 8, x, y, z] = o[8]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d2q9_bgk_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d2q9_bgk((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D2Q9 bgk (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -183,8 +265,16 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
          w[0], w[1], w[5], w[0])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 32), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -207,6 +297,7 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -228,30 +319,32 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_bgk_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_bgk((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+            if not stream:
+                if has_force:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_bgk_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
+                                         k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
+                else:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_bgk((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -262,21 +355,58 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     o = cell_d2q9_bgk_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d2q9_bgk((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+            if stream:
+                ps0 = row_pointer(fo, b, 0, x, y)
+                pd0 = row_pointer(fn, b, 0, x, y)
+                ps1 = row_pointer(fo, b, 1, xm, y)
+                pd1 = row_pointer(fn, b, 1, x, y)
+                ps2 = row_pointer(fo, b, 2, x, y)
+                pd2 = row_pointer(fn, b, 2, x, y)
+                ps3 = row_pointer(fo, b, 3, x, y)
+                pd3 = row_pointer(fn, b, 3, x, y)
+                ps4 = row_pointer(fo, b, 4, xp, y)
+                pd4 = row_pointer(fn, b, 4, x, y)
+                ps5 = row_pointer(fo, b, 5, xm, y)
+                pd5 = row_pointer(fn, b, 5, x, y)
+                ps6 = row_pointer(fo, b, 6, xm, y)
+                pd6 = row_pointer(fn, b, 6, x, y)
+                ps7 = row_pointer(fo, b, 7, xp, y)
+                pd7 = row_pointer(fn, b, 7, x, y)
+                ps8 = row_pointer(fo, b, 8, xp, y)
+                pd8 = row_pointer(fn, b, 8, x, y)
+                pg0 = row_pointer(force, fb, 0, fxr, fyr)
+                pg1 = row_pointer(force, fb, 1, fxr, fyr)
+                pg2 = row_pointer(force, fb, 2, fxr, fyr)
+                stream_d2q9_bgk(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
+                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 @njit(**_CELL_OPTS)
@@ -430,9 +560,82 @@ def node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
     fn[b, 8, x, y, z] = o[8]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d2q9_trt_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d2q9_trt((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D2Q9 trt (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -446,8 +649,16 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
          w[0], w[1], w[5], w[0])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 32), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -470,6 +681,7 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -491,30 +703,32 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_trt_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_trt((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+            if not stream:
+                if has_force:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_trt_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
+                                         k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
+                else:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_trt((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -525,21 +739,58 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     o = cell_d2q9_trt_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d2q9_trt((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+            if stream:
+                ps0 = row_pointer(fo, b, 0, x, y)
+                pd0 = row_pointer(fn, b, 0, x, y)
+                ps1 = row_pointer(fo, b, 1, xm, y)
+                pd1 = row_pointer(fn, b, 1, x, y)
+                ps2 = row_pointer(fo, b, 2, x, y)
+                pd2 = row_pointer(fn, b, 2, x, y)
+                ps3 = row_pointer(fo, b, 3, x, y)
+                pd3 = row_pointer(fn, b, 3, x, y)
+                ps4 = row_pointer(fo, b, 4, xp, y)
+                pd4 = row_pointer(fn, b, 4, x, y)
+                ps5 = row_pointer(fo, b, 5, xm, y)
+                pd5 = row_pointer(fn, b, 5, x, y)
+                ps6 = row_pointer(fo, b, 6, xm, y)
+                pd6 = row_pointer(fn, b, 6, x, y)
+                ps7 = row_pointer(fo, b, 7, xp, y)
+                pd7 = row_pointer(fn, b, 7, x, y)
+                ps8 = row_pointer(fo, b, 8, xp, y)
+                pd8 = row_pointer(fn, b, 8, x, y)
+                pg0 = row_pointer(force, fb, 0, fxr, fyr)
+                pg1 = row_pointer(force, fb, 1, fxr, fyr)
+                pg2 = row_pointer(force, fb, 2, fxr, fyr)
+                stream_d2q9_trt(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
+                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 @njit(**_CELL_OPTS)
@@ -682,9 +933,82 @@ def node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind
     fn[b, 8, x, y, z] = o[8]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D2Q9 rbgk_smagorinsky (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -698,8 +1022,16 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
          w[0], w[1], w[5], w[0])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 32), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((9, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -722,6 +1054,7 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -743,30 +1076,32 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
             g0 = force[fb, 0, fxr, fyr]
             g1 = force[fb, 1, fxr, fyr]
             g2 = force[fb, 2, fxr, fyr]
-            if has_force:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
-            else:
-                for z in range(1, nz - 1):
-                    o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+            if not stream:
+                if has_force:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
+                                         k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
+                else:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -777,21 +1112,58 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                     o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+            if stream:
+                ps0 = row_pointer(fo, b, 0, x, y)
+                pd0 = row_pointer(fn, b, 0, x, y)
+                ps1 = row_pointer(fo, b, 1, xm, y)
+                pd1 = row_pointer(fn, b, 1, x, y)
+                ps2 = row_pointer(fo, b, 2, x, y)
+                pd2 = row_pointer(fn, b, 2, x, y)
+                ps3 = row_pointer(fo, b, 3, x, y)
+                pd3 = row_pointer(fn, b, 3, x, y)
+                ps4 = row_pointer(fo, b, 4, xp, y)
+                pd4 = row_pointer(fn, b, 4, x, y)
+                ps5 = row_pointer(fo, b, 5, xm, y)
+                pd5 = row_pointer(fn, b, 5, x, y)
+                ps6 = row_pointer(fo, b, 6, xm, y)
+                pd6 = row_pointer(fn, b, 6, x, y)
+                ps7 = row_pointer(fo, b, 7, xp, y)
+                pd7 = row_pointer(fn, b, 7, x, y)
+                ps8 = row_pointer(fo, b, 8, xp, y)
+                pd8 = row_pointer(fn, b, 8, x, y)
+                pg0 = row_pointer(force, fb, 0, fxr, fyr)
+                pg1 = row_pointer(force, fb, 1, fxr, fyr)
+                pg2 = row_pointer(force, fb, 2, fxr, fyr)
+                stream_d2q9_rbgk_smagorinsky(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
+                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 @njit(**_CELL_OPTS)
@@ -1053,9 +1425,132 @@ def row_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s1
             d18[z] = o[18]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q19_bgk_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q19_bgk((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+            buf[288] = ends[18]
+            buf[320] = ends[20]
+            buf[352] = ends[22]
+            buf[384] = ends[24]
+            buf[416] = ends[26]
+            buf[448] = ends[28]
+            buf[480] = ends[30]
+            buf[512] = ends[32]
+            buf[544] = ends[34]
+            buf[576] = ends[36]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+            buf[288 + n] = ends[19]
+            buf[320 + n] = ends[21]
+            buf[352 + n] = ends[23]
+            buf[384 + n] = ends[25]
+            buf[416 + n] = ends[27]
+            buf[448 + n] = ends[29]
+            buf[480 + n] = ends[31]
+            buf[512 + n] = ends[33]
+            buf[544 + n] = ends[35]
+            buf[576 + n] = ends[37]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+        stream_line(d9, zl, buf, 288 + so)
+        stream_line(d10, zl, buf, 320 + so)
+        stream_line(d11, zl, buf, 352 + so)
+        stream_line(d12, zl, buf, 384 + so)
+        stream_line(d13, zl, buf, 416 + so)
+        stream_line(d14, zl, buf, 448 + so)
+        stream_line(d15, zl, buf, 480 + so)
+        stream_line(d16, zl, buf, 512 + so)
+        stream_line(d17, zl, buf, 544 + so)
+        stream_line(d18, zl, buf, 576 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q19 bgk (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -1069,8 +1564,16 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
          w[0], w[1], w[7], w[0])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 64), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 608), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -1093,6 +1596,7 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -1136,7 +1640,9 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g2 = row_pointer(force, fb, 2, fxr, fyr)
             z1 = min(nz, 1)
             n = nz - 2
-            if n >= VEC:
+            if stream:
+                pass
+            elif n >= VEC:
                 zv = z1 + n - n % VEC
                 row_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, zv, has_force, k)
@@ -1156,31 +1662,57 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     o = cell_d3q19_bgk_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d3q19_bgk((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                    ev[18 + e] = o[9]
+                    ev[20 + e] = o[10]
+                    ev[22 + e] = o[11]
+                    ev[24 + e] = o[12]
+                    ev[26 + e] = o[13]
+                    ev[28 + e] = o[14]
+                    ev[30 + e] = o[15]
+                    ev[32 + e] = o[16]
+                    ev[34 + e] = o[17]
+                    ev[36 + e] = o[18]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+            if stream:
+                stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d3q19_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 @njit(**_CELL_OPTS)
@@ -1497,9 +2029,132 @@ def row_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s1
             d18[z] = o[18]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q19_trt_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q19_trt((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+            buf[288] = ends[18]
+            buf[320] = ends[20]
+            buf[352] = ends[22]
+            buf[384] = ends[24]
+            buf[416] = ends[26]
+            buf[448] = ends[28]
+            buf[480] = ends[30]
+            buf[512] = ends[32]
+            buf[544] = ends[34]
+            buf[576] = ends[36]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+            buf[288 + n] = ends[19]
+            buf[320 + n] = ends[21]
+            buf[352 + n] = ends[23]
+            buf[384 + n] = ends[25]
+            buf[416 + n] = ends[27]
+            buf[448 + n] = ends[29]
+            buf[480 + n] = ends[31]
+            buf[512 + n] = ends[33]
+            buf[544 + n] = ends[35]
+            buf[576 + n] = ends[37]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+        stream_line(d9, zl, buf, 288 + so)
+        stream_line(d10, zl, buf, 320 + so)
+        stream_line(d11, zl, buf, 352 + so)
+        stream_line(d12, zl, buf, 384 + so)
+        stream_line(d13, zl, buf, 416 + so)
+        stream_line(d14, zl, buf, 448 + so)
+        stream_line(d15, zl, buf, 480 + so)
+        stream_line(d16, zl, buf, 512 + so)
+        stream_line(d17, zl, buf, 544 + so)
+        stream_line(d18, zl, buf, 576 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q19 trt (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -1513,8 +2168,16 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
          w[0], w[1], w[7], w[0])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 64), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 608), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -1537,6 +2200,7 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -1580,7 +2244,9 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g2 = row_pointer(force, fb, 2, fxr, fyr)
             z1 = min(nz, 1)
             n = nz - 2
-            if n >= VEC:
+            if stream:
+                pass
+            elif n >= VEC:
                 zv = z1 + n - n % VEC
                 row_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, zv, has_force, k)
@@ -1600,31 +2266,57 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     o = cell_d3q19_trt_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d3q19_trt((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                    ev[18 + e] = o[9]
+                    ev[20 + e] = o[10]
+                    ev[22 + e] = o[11]
+                    ev[24 + e] = o[12]
+                    ev[26 + e] = o[13]
+                    ev[28 + e] = o[14]
+                    ev[30 + e] = o[15]
+                    ev[32 + e] = o[16]
+                    ev[34 + e] = o[17]
+                    ev[36 + e] = o[18]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+            if stream:
+                stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d3q19_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 @njit(**_CELL_OPTS)
@@ -1906,9 +2598,132 @@ def row_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11,
             d18[z] = o[18]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q19_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q19_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+            buf[288] = ends[18]
+            buf[320] = ends[20]
+            buf[352] = ends[22]
+            buf[384] = ends[24]
+            buf[416] = ends[26]
+            buf[448] = ends[28]
+            buf[480] = ends[30]
+            buf[512] = ends[32]
+            buf[544] = ends[34]
+            buf[576] = ends[36]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+            buf[288 + n] = ends[19]
+            buf[320 + n] = ends[21]
+            buf[352 + n] = ends[23]
+            buf[384 + n] = ends[25]
+            buf[416 + n] = ends[27]
+            buf[448 + n] = ends[29]
+            buf[480 + n] = ends[31]
+            buf[512 + n] = ends[33]
+            buf[544 + n] = ends[35]
+            buf[576 + n] = ends[37]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+        stream_line(d9, zl, buf, 288 + so)
+        stream_line(d10, zl, buf, 320 + so)
+        stream_line(d11, zl, buf, 352 + so)
+        stream_line(d12, zl, buf, 384 + so)
+        stream_line(d13, zl, buf, 416 + so)
+        stream_line(d14, zl, buf, 448 + so)
+        stream_line(d15, zl, buf, 480 + so)
+        stream_line(d16, zl, buf, 512 + so)
+        stream_line(d17, zl, buf, 544 + so)
+        stream_line(d18, zl, buf, 576 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q19 rbgk_smagorinsky (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -1922,8 +2737,16 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
          w[0], w[1], w[7], w[0])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 64), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 608), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((19, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -1946,6 +2769,7 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -1989,7 +2813,9 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             g2 = row_pointer(force, fb, 2, fxr, fyr)
             z1 = min(nz, 1)
             n = nz - 2
-            if n >= VEC:
+            if stream:
+                pass
+            elif n >= VEC:
                 zv = z1 + n - n % VEC
                 row_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, zv, has_force, k)
@@ -2009,31 +2835,57 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                     o = cell_d3q19_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d3q19_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                    ev[18 + e] = o[9]
+                    ev[20 + e] = o[10]
+                    ev[22 + e] = o[11]
+                    ev[24 + e] = o[12]
+                    ev[26 + e] = o[13]
+                    ev[28 + e] = o[14]
+                    ev[30 + e] = o[15]
+                    ev[32 + e] = o[16]
+                    ev[34 + e] = o[17]
+                    ev[36 + e] = o[18]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+            if stream:
+                stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d3q19_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 @njit(**_CELL_OPTS)
@@ -2375,9 +3227,172 @@ def row_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s1
             d26[z] = o[26]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q27_bgk_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+                buf[608 + p + j] = o[19]
+                buf[640 + p + j] = o[20]
+                buf[672 + p + j] = o[21]
+                buf[704 + p + j] = o[22]
+                buf[736 + p + j] = o[23]
+                buf[768 + p + j] = o[24]
+                buf[800 + p + j] = o[25]
+                buf[832 + p + j] = o[26]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q27_bgk((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+                buf[608 + p + j] = o[19]
+                buf[640 + p + j] = o[20]
+                buf[672 + p + j] = o[21]
+                buf[704 + p + j] = o[22]
+                buf[736 + p + j] = o[23]
+                buf[768 + p + j] = o[24]
+                buf[800 + p + j] = o[25]
+                buf[832 + p + j] = o[26]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+            buf[288] = ends[18]
+            buf[320] = ends[20]
+            buf[352] = ends[22]
+            buf[384] = ends[24]
+            buf[416] = ends[26]
+            buf[448] = ends[28]
+            buf[480] = ends[30]
+            buf[512] = ends[32]
+            buf[544] = ends[34]
+            buf[576] = ends[36]
+            buf[608] = ends[38]
+            buf[640] = ends[40]
+            buf[672] = ends[42]
+            buf[704] = ends[44]
+            buf[736] = ends[46]
+            buf[768] = ends[48]
+            buf[800] = ends[50]
+            buf[832] = ends[52]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+            buf[288 + n] = ends[19]
+            buf[320 + n] = ends[21]
+            buf[352 + n] = ends[23]
+            buf[384 + n] = ends[25]
+            buf[416 + n] = ends[27]
+            buf[448 + n] = ends[29]
+            buf[480 + n] = ends[31]
+            buf[512 + n] = ends[33]
+            buf[544 + n] = ends[35]
+            buf[576 + n] = ends[37]
+            buf[608 + n] = ends[39]
+            buf[640 + n] = ends[41]
+            buf[672 + n] = ends[43]
+            buf[704 + n] = ends[45]
+            buf[736 + n] = ends[47]
+            buf[768 + n] = ends[49]
+            buf[800 + n] = ends[51]
+            buf[832 + n] = ends[53]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+        stream_line(d9, zl, buf, 288 + so)
+        stream_line(d10, zl, buf, 320 + so)
+        stream_line(d11, zl, buf, 352 + so)
+        stream_line(d12, zl, buf, 384 + so)
+        stream_line(d13, zl, buf, 416 + so)
+        stream_line(d14, zl, buf, 448 + so)
+        stream_line(d15, zl, buf, 480 + so)
+        stream_line(d16, zl, buf, 512 + so)
+        stream_line(d17, zl, buf, 544 + so)
+        stream_line(d18, zl, buf, 576 + so)
+        stream_line(d19, zl, buf, 608 + so)
+        stream_line(d20, zl, buf, 640 + so)
+        stream_line(d21, zl, buf, 672 + so)
+        stream_line(d22, zl, buf, 704 + so)
+        stream_line(d23, zl, buf, 736 + so)
+        stream_line(d24, zl, buf, 768 + so)
+        stream_line(d25, zl, buf, 800 + so)
+        stream_line(d26, zl, buf, 832 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q27 bgk (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -2391,8 +3406,16 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
          w[0], w[1], w[7], w[19])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 64), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 864), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -2415,6 +3438,7 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -2474,7 +3498,9 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g2 = row_pointer(force, fb, 2, fxr, fyr)
             z1 = min(nz, 1)
             n = nz - 2
-            if n >= VEC:
+            if stream:
+                pass
+            elif n >= VEC:
                 zv = z1 + n - n % VEC
                 row_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, zv, has_force, k)
@@ -2494,39 +3520,73 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     o = cell_d3q27_bgk_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d3q27_bgk((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
-                d19[z] = o[19]
-                d20[z] = o[20]
-                d21[z] = o[21]
-                d22[z] = o[22]
-                d23[z] = o[23]
-                d24[z] = o[24]
-                d25[z] = o[25]
-                d26[z] = o[26]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                    ev[18 + e] = o[9]
+                    ev[20 + e] = o[10]
+                    ev[22 + e] = o[11]
+                    ev[24 + e] = o[12]
+                    ev[26 + e] = o[13]
+                    ev[28 + e] = o[14]
+                    ev[30 + e] = o[15]
+                    ev[32 + e] = o[16]
+                    ev[34 + e] = o[17]
+                    ev[36 + e] = o[18]
+                    ev[38 + e] = o[19]
+                    ev[40 + e] = o[20]
+                    ev[42 + e] = o[21]
+                    ev[44 + e] = o[22]
+                    ev[46 + e] = o[23]
+                    ev[48 + e] = o[24]
+                    ev[50 + e] = o[25]
+                    ev[52 + e] = o[26]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+                    d19[z] = o[19]
+                    d20[z] = o[20]
+                    d21[z] = o[21]
+                    d22[z] = o[22]
+                    d23[z] = o[23]
+                    d24[z] = o[24]
+                    d25[z] = o[25]
+                    d26[z] = o[26]
+            if stream:
+                stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d3q27_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 @njit(**_CELL_OPTS)
@@ -2947,9 +4007,172 @@ def row_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s1
             d26[z] = o[26]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q27_trt_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+                buf[608 + p + j] = o[19]
+                buf[640 + p + j] = o[20]
+                buf[672 + p + j] = o[21]
+                buf[704 + p + j] = o[22]
+                buf[736 + p + j] = o[23]
+                buf[768 + p + j] = o[24]
+                buf[800 + p + j] = o[25]
+                buf[832 + p + j] = o[26]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q27_trt((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+                buf[608 + p + j] = o[19]
+                buf[640 + p + j] = o[20]
+                buf[672 + p + j] = o[21]
+                buf[704 + p + j] = o[22]
+                buf[736 + p + j] = o[23]
+                buf[768 + p + j] = o[24]
+                buf[800 + p + j] = o[25]
+                buf[832 + p + j] = o[26]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+            buf[288] = ends[18]
+            buf[320] = ends[20]
+            buf[352] = ends[22]
+            buf[384] = ends[24]
+            buf[416] = ends[26]
+            buf[448] = ends[28]
+            buf[480] = ends[30]
+            buf[512] = ends[32]
+            buf[544] = ends[34]
+            buf[576] = ends[36]
+            buf[608] = ends[38]
+            buf[640] = ends[40]
+            buf[672] = ends[42]
+            buf[704] = ends[44]
+            buf[736] = ends[46]
+            buf[768] = ends[48]
+            buf[800] = ends[50]
+            buf[832] = ends[52]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+            buf[288 + n] = ends[19]
+            buf[320 + n] = ends[21]
+            buf[352 + n] = ends[23]
+            buf[384 + n] = ends[25]
+            buf[416 + n] = ends[27]
+            buf[448 + n] = ends[29]
+            buf[480 + n] = ends[31]
+            buf[512 + n] = ends[33]
+            buf[544 + n] = ends[35]
+            buf[576 + n] = ends[37]
+            buf[608 + n] = ends[39]
+            buf[640 + n] = ends[41]
+            buf[672 + n] = ends[43]
+            buf[704 + n] = ends[45]
+            buf[736 + n] = ends[47]
+            buf[768 + n] = ends[49]
+            buf[800 + n] = ends[51]
+            buf[832 + n] = ends[53]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+        stream_line(d9, zl, buf, 288 + so)
+        stream_line(d10, zl, buf, 320 + so)
+        stream_line(d11, zl, buf, 352 + so)
+        stream_line(d12, zl, buf, 384 + so)
+        stream_line(d13, zl, buf, 416 + so)
+        stream_line(d14, zl, buf, 448 + so)
+        stream_line(d15, zl, buf, 480 + so)
+        stream_line(d16, zl, buf, 512 + so)
+        stream_line(d17, zl, buf, 544 + so)
+        stream_line(d18, zl, buf, 576 + so)
+        stream_line(d19, zl, buf, 608 + so)
+        stream_line(d20, zl, buf, 640 + so)
+        stream_line(d21, zl, buf, 672 + so)
+        stream_line(d22, zl, buf, 704 + so)
+        stream_line(d23, zl, buf, 736 + so)
+        stream_line(d24, zl, buf, 768 + so)
+        stream_line(d25, zl, buf, 800 + so)
+        stream_line(d26, zl, buf, 832 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q27 trt (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -2963,8 +4186,16 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
          w[0], w[1], w[7], w[19])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 64), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 864), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -2987,6 +4218,7 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -3046,7 +4278,9 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             g2 = row_pointer(force, fb, 2, fxr, fyr)
             z1 = min(nz, 1)
             n = nz - 2
-            if n >= VEC:
+            if stream:
+                pass
+            elif n >= VEC:
                 zv = z1 + n - n % VEC
                 row_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, zv, has_force, k)
@@ -3066,39 +4300,73 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     o = cell_d3q27_trt_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d3q27_trt((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
-                d19[z] = o[19]
-                d20[z] = o[20]
-                d21[z] = o[21]
-                d22[z] = o[22]
-                d23[z] = o[23]
-                d24[z] = o[24]
-                d25[z] = o[25]
-                d26[z] = o[26]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                    ev[18 + e] = o[9]
+                    ev[20 + e] = o[10]
+                    ev[22 + e] = o[11]
+                    ev[24 + e] = o[12]
+                    ev[26 + e] = o[13]
+                    ev[28 + e] = o[14]
+                    ev[30 + e] = o[15]
+                    ev[32 + e] = o[16]
+                    ev[34 + e] = o[17]
+                    ev[36 + e] = o[18]
+                    ev[38 + e] = o[19]
+                    ev[40 + e] = o[20]
+                    ev[42 + e] = o[21]
+                    ev[44 + e] = o[22]
+                    ev[46 + e] = o[23]
+                    ev[48 + e] = o[24]
+                    ev[50 + e] = o[25]
+                    ev[52 + e] = o[26]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+                    d19[z] = o[19]
+                    d20[z] = o[20]
+                    d21[z] = o[21]
+                    d22[z] = o[22]
+                    d23[z] = o[23]
+                    d24[z] = o[24]
+                    d25[z] = o[25]
+                    d26[z] = o[26]
+            if stream:
+                stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d3q27_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 @njit(**_CELL_OPTS)
@@ -3460,9 +4728,172 @@ def row_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11,
             d26[z] = o[26]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, ends, buf, nz, has_force, k):
+    n = cells_per_line(d0)
+    nl = nz // n
+    for line in range(nl):
+        zl = line * n
+        a = zl
+        p = 0
+        so = 0
+        if line == 0:
+            a = 1
+            p = 1
+        elif line == nl - 1:
+            a = zl - 1
+            so = 1
+        if has_force:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q27_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), g0[z], g1[z], g2[z], k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+                buf[608 + p + j] = o[19]
+                buf[640 + p + j] = o[20]
+                buf[672 + p + j] = o[21]
+                buf[704 + p + j] = o[22]
+                buf[736 + p + j] = o[23]
+                buf[768 + p + j] = o[24]
+                buf[800 + p + j] = o[25]
+                buf[832 + p + j] = o[26]
+        else:
+            for j in range(n):
+                z = a + j
+                o = cell_d3q27_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[z - 1], s4[z + 1], s5[z], s6[z], s7[z], s8[z - 1], s9[z + 1], s10[z], s11[z - 1], s12[z + 1], s13[z - 1], s14[z + 1], s15[z], s16[z - 1], s17[z + 1], s18[z], s19[z - 1], s20[z + 1], s21[z - 1], s22[z + 1], s23[z - 1], s24[z + 1], s25[z - 1], s26[z + 1],), k)
+                buf[0 + p + j] = o[0]
+                buf[32 + p + j] = o[1]
+                buf[64 + p + j] = o[2]
+                buf[96 + p + j] = o[3]
+                buf[128 + p + j] = o[4]
+                buf[160 + p + j] = o[5]
+                buf[192 + p + j] = o[6]
+                buf[224 + p + j] = o[7]
+                buf[256 + p + j] = o[8]
+                buf[288 + p + j] = o[9]
+                buf[320 + p + j] = o[10]
+                buf[352 + p + j] = o[11]
+                buf[384 + p + j] = o[12]
+                buf[416 + p + j] = o[13]
+                buf[448 + p + j] = o[14]
+                buf[480 + p + j] = o[15]
+                buf[512 + p + j] = o[16]
+                buf[544 + p + j] = o[17]
+                buf[576 + p + j] = o[18]
+                buf[608 + p + j] = o[19]
+                buf[640 + p + j] = o[20]
+                buf[672 + p + j] = o[21]
+                buf[704 + p + j] = o[22]
+                buf[736 + p + j] = o[23]
+                buf[768 + p + j] = o[24]
+                buf[800 + p + j] = o[25]
+                buf[832 + p + j] = o[26]
+        if line == 0:
+            buf[0] = ends[0]
+            buf[32] = ends[2]
+            buf[64] = ends[4]
+            buf[96] = ends[6]
+            buf[128] = ends[8]
+            buf[160] = ends[10]
+            buf[192] = ends[12]
+            buf[224] = ends[14]
+            buf[256] = ends[16]
+            buf[288] = ends[18]
+            buf[320] = ends[20]
+            buf[352] = ends[22]
+            buf[384] = ends[24]
+            buf[416] = ends[26]
+            buf[448] = ends[28]
+            buf[480] = ends[30]
+            buf[512] = ends[32]
+            buf[544] = ends[34]
+            buf[576] = ends[36]
+            buf[608] = ends[38]
+            buf[640] = ends[40]
+            buf[672] = ends[42]
+            buf[704] = ends[44]
+            buf[736] = ends[46]
+            buf[768] = ends[48]
+            buf[800] = ends[50]
+            buf[832] = ends[52]
+        if line == nl - 1:
+            buf[0 + n] = ends[1]
+            buf[32 + n] = ends[3]
+            buf[64 + n] = ends[5]
+            buf[96 + n] = ends[7]
+            buf[128 + n] = ends[9]
+            buf[160 + n] = ends[11]
+            buf[192 + n] = ends[13]
+            buf[224 + n] = ends[15]
+            buf[256 + n] = ends[17]
+            buf[288 + n] = ends[19]
+            buf[320 + n] = ends[21]
+            buf[352 + n] = ends[23]
+            buf[384 + n] = ends[25]
+            buf[416 + n] = ends[27]
+            buf[448 + n] = ends[29]
+            buf[480 + n] = ends[31]
+            buf[512 + n] = ends[33]
+            buf[544 + n] = ends[35]
+            buf[576 + n] = ends[37]
+            buf[608 + n] = ends[39]
+            buf[640 + n] = ends[41]
+            buf[672 + n] = ends[43]
+            buf[704 + n] = ends[45]
+            buf[736 + n] = ends[47]
+            buf[768 + n] = ends[49]
+            buf[800 + n] = ends[51]
+            buf[832 + n] = ends[53]
+        stream_line(d0, zl, buf, 0 + so)
+        stream_line(d1, zl, buf, 32 + so)
+        stream_line(d2, zl, buf, 64 + so)
+        stream_line(d3, zl, buf, 96 + so)
+        stream_line(d4, zl, buf, 128 + so)
+        stream_line(d5, zl, buf, 160 + so)
+        stream_line(d6, zl, buf, 192 + so)
+        stream_line(d7, zl, buf, 224 + so)
+        stream_line(d8, zl, buf, 256 + so)
+        stream_line(d9, zl, buf, 288 + so)
+        stream_line(d10, zl, buf, 320 + so)
+        stream_line(d11, zl, buf, 352 + so)
+        stream_line(d12, zl, buf, 384 + so)
+        stream_line(d13, zl, buf, 416 + so)
+        stream_line(d14, zl, buf, 448 + so)
+        stream_line(d15, zl, buf, 480 + so)
+        stream_line(d16, zl, buf, 512 + so)
+        stream_line(d17, zl, buf, 544 + so)
+        stream_line(d18, zl, buf, 576 + so)
+        stream_line(d19, zl, buf, 608 + so)
+        stream_line(d20, zl, buf, 640 + so)
+        stream_line(d21, zl, buf, 672 + so)
+        stream_line(d22, zl, buf, 704 + so)
+        stream_line(d23, zl, buf, 736 + so)
+        stream_line(d24, zl, buf, 768 + so)
+        stream_line(d25, zl, buf, 800 + so)
+        stream_line(d26, zl, buf, 832 + so)
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks):
+        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q27 rbgk_smagorinsky (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -3476,8 +4907,16 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
          w[0], w[1], w[7], w[19])
     zero = prm[P_ZERO]
     nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 64), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 864), dtype=fo.dtype)
     for ch in prange(nchunks):
         tmp = np.empty((27, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
         r0 = ch * nrows // nchunks
         r1 = (ch + 1) * nrows // nchunks
         for r in range(r0, r1):
@@ -3500,6 +4939,7 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != 0
+            stream = nt and not special
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -3559,7 +4999,9 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             g2 = row_pointer(force, fb, 2, fxr, fyr)
             z1 = min(nz, 1)
             n = nz - 2
-            if n >= VEC:
+            if stream:
+                pass
+            elif n >= VEC:
                 zv = z1 + n - n % VEC
                 row_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, zv, has_force, k)
@@ -3579,39 +5021,73 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                     o = cell_d3q27_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
                 else:
                     o = cell_d3q27_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
-                d0[z] = o[0]
-                d1[z] = o[1]
-                d2[z] = o[2]
-                d3[z] = o[3]
-                d4[z] = o[4]
-                d5[z] = o[5]
-                d6[z] = o[6]
-                d7[z] = o[7]
-                d8[z] = o[8]
-                d9[z] = o[9]
-                d10[z] = o[10]
-                d11[z] = o[11]
-                d12[z] = o[12]
-                d13[z] = o[13]
-                d14[z] = o[14]
-                d15[z] = o[15]
-                d16[z] = o[16]
-                d17[z] = o[17]
-                d18[z] = o[18]
-                d19[z] = o[19]
-                d20[z] = o[20]
-                d21[z] = o[21]
-                d22[z] = o[22]
-                d23[z] = o[23]
-                d24[z] = o[24]
-                d25[z] = o[25]
-                d26[z] = o[26]
+                if stream:
+                    ev[0 + e] = o[0]
+                    ev[2 + e] = o[1]
+                    ev[4 + e] = o[2]
+                    ev[6 + e] = o[3]
+                    ev[8 + e] = o[4]
+                    ev[10 + e] = o[5]
+                    ev[12 + e] = o[6]
+                    ev[14 + e] = o[7]
+                    ev[16 + e] = o[8]
+                    ev[18 + e] = o[9]
+                    ev[20 + e] = o[10]
+                    ev[22 + e] = o[11]
+                    ev[24 + e] = o[12]
+                    ev[26 + e] = o[13]
+                    ev[28 + e] = o[14]
+                    ev[30 + e] = o[15]
+                    ev[32 + e] = o[16]
+                    ev[34 + e] = o[17]
+                    ev[36 + e] = o[18]
+                    ev[38 + e] = o[19]
+                    ev[40 + e] = o[20]
+                    ev[42 + e] = o[21]
+                    ev[44 + e] = o[22]
+                    ev[46 + e] = o[23]
+                    ev[48 + e] = o[24]
+                    ev[50 + e] = o[25]
+                    ev[52 + e] = o[26]
+                else:
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+                    d19[z] = o[19]
+                    d20[z] = o[20]
+                    d21[z] = o[21]
+                    d22[z] = o[22]
+                    d23[z] = o[23]
+                    d24[z] = o[24]
+                    d25[z] = o[25]
+                    d26[z] = o[26]
+            if stream:
+                stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
             if special:
                 for z in range(nz):
                     if ntype[b, x, y, z] != FLUID:
                         node_d3q27_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x,
                                    fu_y, fu_z, face_rho, force, has_force, ci, cf, w, opp, prm,
                                    k, px, py, pz)
+        if nt:
+            store_fence()
 
 
 STEP_KERNELS = {

@@ -34,6 +34,7 @@ from .codes import (
 )
 from .kernels_generated import STEP_KERNELS
 from .lattice import Lattice, get_lattice
+from .stack import NT_MIN_BYTES, aligned_zeros
 
 DEVICES = ("numpy", "cpu", "cuda")
 MAX_MACH = 0.3
@@ -140,8 +141,11 @@ class LBM:
         self._model = COLLISIONS[collision]
         self._prm = make_params(dtype, self.tau, self.smagorinsky_constant, lat.d)
         full = (self._nb, lat.q) + self._view
-        self._f = np.zeros(full, dtype=dtype)
-        self._g = np.zeros(full, dtype=dtype)
+        # line-aligned buffers: large grids are written with non-temporal whole-line stores
+        self._f = aligned_zeros(full, dtype)
+        self._g = aligned_zeros(full, dtype)
+        #: destination size (bytes) from which the step kernel uses non-temporal stores
+        self._nt_min_bytes = NT_MIN_BYTES
         self._has_prev = False
         self._ntype = np.zeros((self._nb,) + self._view, dtype=np.uint8)
         self._rowflag = np.zeros((self._nb, nx, ny), dtype=np.uint8)
@@ -635,7 +639,8 @@ class LBM:
             kernel = STEP_KERNELS[(self.lattice.name, self.collision)]
             kernel(self._f, self._g, self._ntype, self._rowflag, self._usolid, self._face_kind,
                    self._fu[0], self._fu[1], self._fu[2], self._face_rho, force, has_force,
-                   self._c3, self._cf, self._w, self._opp, self._prm, nchunks)
+                   self._c3, self._cf, self._w, self._opp, self._prm, nchunks,
+                   self._nt_min_bytes)
         self._f, self._g = self._g, self._f
         if self._impose is not None:
             nodes, uu, rr = self._impose

@@ -12,10 +12,21 @@ A function compiled with :class:`NoAliasCompiler` gets its pointer arguments mar
 (C's ``restrict``), so a loop over q source and q destination rows vectorises with no runtime
 alias checks and no staging copy (the previous kernels staged the rows through stack buffers,
 which cost three extra loads/stores per population and, with signed indices, gathers).
+
+Non-temporal row stores (grids larger than the cache): a plain store first reads its cache
+line from memory (read-for-ownership), so a two-buffer step moves three streams per population
+where a copy moves two. :func:`stream_line` writes a whole, line-aligned 64-byte line with a
+streaming store (``vmovntps``) that skips that read; :func:`store_fence` (``sfence``) orders
+those stores before the next kernel call; :func:`aligned_zeros` allocates the line-aligned
+population buffers they need.
 """
 
 from __future__ import annotations
 
+import platform
+
+import numpy as np
+from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
@@ -61,3 +72,114 @@ class NoAliasCompiler(CompilerBase):
     def define_pipelines(self):
         self.state.flags.noalias = True
         return [DefaultPassBuilder.define_nopython_pipeline(self.state)]
+
+
+# ---------------------------------------------------------------- non-temporal row stores
+_X86 = platform.machine().lower() in ("x86_64", "amd64", "i386", "i686")
+#: bytes of one cache line: the unit of a non-temporal (streaming) store
+LINE_BYTES = 64
+#: the fused step kernels stream (non-temporal stores) into a destination buffer of at least
+#: this many bytes; smaller grids, likely to stay in the last-level cache, use plain stores
+#: (chosen by measurement: docs/performance-lbm.md)
+NT_MIN_BYTES = 64 << 20
+
+
+def aligned_zeros(shape, dtype) -> np.ndarray:
+    """Zero-filled C-contiguous array whose data start on a ``LINE_BYTES`` boundary.
+
+    numpy's default allocations are 16-byte aligned; the kernels' non-temporal row stores write
+    whole cache lines and need every destination row to start on a line boundary.
+    """
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    raw = np.zeros(nbytes + LINE_BYTES, dtype=np.uint8)
+    start = (-raw.ctypes.data) % LINE_BYTES
+    return raw[start:start + nbytes].view(dtype).reshape(shape)
+
+
+@intrinsic
+def array_pointer(typingctx, arr):
+    """``array_pointer(a)`` -> pointer to the first item of a C-contiguous array."""
+    if not (isinstance(arr, types.Array) and arr.layout == "C"):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return context.make_array(signature.args[0])(context, builder, args[0]).data
+
+    return types.CPointer(arr.dtype)(arr), codegen
+
+
+@intrinsic
+def array_address(typingctx, arr):
+    """``array_address(a)`` -> the address of ``a``'s data as an integer (alignment checks)."""
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        return builder.ptrtoint(data, context.get_value_type(types.intp))
+
+    return types.intp(arr), codegen
+
+
+def _item_bytes(context, ptrty) -> int:
+    return context.get_abi_sizeof(context.get_value_type(ptrty.dtype))
+
+
+@intrinsic
+def cells_per_line(typingctx, ptr):
+    """``cells_per_line(p)`` -> items of ``p``'s type in one cache line (a compile-time constant)."""
+    if not (isinstance(ptr, types.CPointer) and isinstance(ptr.dtype, types.Float)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        n = LINE_BYTES // _item_bytes(context, signature.args[0])
+        return context.get_constant(types.intp, n)
+
+    return types.intp(ptr), codegen
+
+
+@intrinsic
+def stream_line(typingctx, dst, dz, src, sz):
+    """``stream_line(d, i, s, j)``: copy the cache line ``s[j:j + n]`` to ``d[i:i + n]`` with a
+    non-temporal store (``n = cells_per_line(d)``; ``d + i`` must be line-aligned, ``s + j``
+    need not be). The line goes to memory without being read first (no read-for-ownership);
+    call :func:`store_fence` before another thread reads it."""
+    if not (isinstance(dst, types.CPointer) and isinstance(src, types.CPointer)
+            and dst.dtype == src.dtype and isinstance(dst.dtype, types.Float)
+            and isinstance(dz, types.Integer) and isinstance(sz, types.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        d, di, s, si = args
+        size = _item_bytes(context, signature.args[0])
+        elt = context.get_value_type(signature.args[0].dtype)
+        line = ir.VectorType(elt, LINE_BYTES // size)
+        di = context.cast(builder, di, signature.args[1], types.intp)
+        si = context.cast(builder, si, signature.args[3], types.intp)
+        src_line = builder.bitcast(builder.gep(s, [si]), line.as_pointer())
+        dst_line = builder.bitcast(builder.gep(d, [di]), line.as_pointer())
+        value = builder.load(src_line, align=size)
+        store = builder.store(value, dst_line, align=LINE_BYTES)
+        store.set_metadata("nontemporal",
+                           builder.module.add_metadata([ir.Constant(ir.IntType(32), 1)]))
+        return context.get_dummy_value()
+
+    return types.void(dst, dz, src, sz), codegen
+
+
+@intrinsic
+def store_fence(typingctx):
+    """``store_fence()``: x86 ``sfence``, orders this thread's non-temporal stores before its
+    later stores (so the next kernel call, on any thread, sees them)."""
+
+    def codegen(context, builder, signature, args):
+        if _X86:
+            fnty = ir.FunctionType(ir.VoidType(), [])
+            fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.x86.sse.sfence")
+            builder.call(fn, [])
+        else:  # other targets: a full fence also orders their streaming stores
+            builder.fence("seq_cst")
+        return context.get_dummy_value()
+
+    return types.void(), codegen
