@@ -9,4 +9,8 @@ Layers (imports point downward only):
 - ``mlprl.experiments``: task suites, evaluation metrics, reports.
 """
 
+from mlprl.jitcache import refresh_stale_caches
+
 __version__ = "0.1.0"
+
+refresh_stale_caches()  # numba kernel caches built from other sources are dropped (see jitcache)

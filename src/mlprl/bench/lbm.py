@@ -7,8 +7,10 @@ of one run come from the same machine at the same moment.
 - ``mlups``: our fused kernel (:class:`mlprl.lbm.LBM`, the same kernel the environments run).
 - ``lbmpy_mlups``: lbmpy's generated C kernel (SRT, same lattice and size, OpenMP on, two-array
   pull with one ghost layer; its periodic ghost-layer copy is not timed), or None with a note.
-- ``roofline_mlups``: measured copy bandwidth (read + write bytes of a copy of at least 2 GiB)
-  divided by 72 bytes (D2Q9) or 152 bytes (D3Q19) per node update.
+- ``roofline_mlups``: measured copy bandwidth (read + write bytes of a copy of at least 2 GiB;
+  the fastest of a one-thread memcpy, a parallel copy and a parallel copy with non-temporal
+  stores, see :func:`measure_bandwidth_gbs`) divided by 72 bytes (D2Q9) or 152 bytes (D3Q19)
+  per node update.
 - ``numpy_mlups`` (256x512 only): a plain NumPy step, ``np.roll`` streaming + BGK.
 """
 
@@ -122,8 +124,18 @@ def _lbmpy_step(lattice: str, shape):
 
 
 def measure_bandwidth_gbs(nbytes: int, repeats: int = 3) -> dict:
-    """Copy bandwidth in GB/s (read + write bytes): single-thread memcpy and a parallel copy."""
+    """Copy bandwidth in GB/s (read + write bytes) of three copies, all on the same arrays:
+
+    - ``memcpy``: ``np.copyto``, one thread (glibc's memcpy, streaming stores for large sizes);
+    - ``parallel``: a numba ``prange`` copy with plain stores, all threads (each store line is
+      also read first, write-allocate traffic that the read + write count leaves out);
+    - ``parallel_stream``: a ``prange`` copy of whole cache lines with non-temporal stores, all
+      threads: read + write and nothing else, the fastest copy the machine offers and the
+      roofline's basis (the step kernels use the same stores on large grids).
+    """
     from numba import njit, prange
+
+    from mlprl.lbm.stack import LINE_BYTES, aligned_zeros, array_pointer, store_fence, stream_line
 
     @njit(parallel=True, cache=False)
     def par_copy(dst, src):
@@ -135,19 +147,40 @@ def measure_bandwidth_gbs(nbytes: int, repeats: int = 3) -> dict:
             for i in range(lo, hi):
                 dst[i] = src[i]
 
-    n = nbytes // 4
-    src = np.ones(n, dtype=np.float32)
-    dst = np.empty_like(src)
-    np.copyto(dst, src)
-    par_copy(dst, src)
+    @njit(parallel=True, cache=False)
+    def par_stream_copy(dst, src, line):
+        n = src.size  # a multiple of the chunk
+        chunk = 1 << 16
+        for k in prange(n // chunk):
+            d = array_pointer(dst)
+            s = array_pointer(src)
+            for i in range(k * chunk, (k + 1) * chunk, line):
+                stream_line(d, i, s, i)
+            store_fence()
+
+    chunk = 1 << 16
+    n = max(chunk, (nbytes // 4) // chunk * chunk)
+    src = aligned_zeros((n,), np.float32)
+    src[:] = 1.0
+    dst = aligned_zeros((n,), np.float32)
+    line = LINE_BYTES // 4
+    copies = (
+        ("memcpy", lambda: np.copyto(dst, src)),
+        ("parallel", lambda: par_copy(dst, src)),
+        ("parallel_stream", lambda: par_stream_copy(dst, src, line)),
+    )
+    for _, fn in copies:  # compile and first touch
+        fn()
     out = {}
-    for name, fn in (("memcpy", lambda: np.copyto(dst, src)), ("parallel", lambda: par_copy(dst, src))):
+    for name, fn in copies:
         times = []
         for _ in range(repeats):
             t0 = time.perf_counter()
             fn()
             times.append(time.perf_counter() - t0)
         out[name] = 2 * src.nbytes / statistics.median(times) / 1e9
+    if not np.array_equal(dst[:: max(1, n // 4096)], src[:: max(1, n // 4096)]):
+        raise RuntimeError("bandwidth copy check failed: destination differs from source")
     return out
 
 
