@@ -409,6 +409,16 @@ class SAC:
         # where() rather than a product: an exact r at terminal states, whatever soft_v is.
         return batch.rewards + torch.where(batch.terminated > 0.5, 0.0, self.config.gamma * soft_v)
 
+    def _finish_update(self, metrics: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Count the update and return its metrics as floats (one host sync); a non-finite
+        metric raises FloatingPointError naming the update and the metric."""
+        self.num_updates += 1
+        out = dict(zip(metrics, torch.stack(list(metrics.values())).tolist(), strict=True))
+        for k, v in out.items():
+            if not np.isfinite(v):
+                raise FloatingPointError(f"SAC update {self.num_updates}: {k} is {v}")
+        return out
+
     def update(
         self,
         batch: Batch,
@@ -539,12 +549,7 @@ class SAC:
             with torch.no_grad():
                 torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
 
-        self.num_updates += 1
-        out = dict(zip(metrics, torch.stack(list(metrics.values())).tolist(), strict=True))
-        for k, v in out.items():
-            if not np.isfinite(v):
-                raise FloatingPointError(f"SAC update {self.num_updates}: {k} is {v}")
-        return out
+        return self._finish_update(metrics)
 
     def _update_direct(self, batch: Batch, train_alpha: bool) -> dict[str, float]:
         """:meth:`update` of the default actor with every part trained, without autograd.
@@ -609,12 +614,7 @@ class SAC:
 
             torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
 
-        self.num_updates += 1
-        out = dict(zip(metrics, torch.stack(list(metrics.values())).tolist(), strict=True))
-        for k, v in out.items():
-            if not np.isfinite(v):
-                raise FloatingPointError(f"SAC update {self.num_updates}: {k} is {v}")
-        return out
+        return self._finish_update(metrics)
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
