@@ -177,6 +177,17 @@ def _src_index(cval: int, here: str, minus: str, plus: str) -> str:
     return {0: here, 1: minus, -1: plus}[int(cval)]
 
 
+def _row_parts(name: str, model: str) -> tuple[str, int, str, str, str]:
+    """What the row functions' sources share: the kernel tag, q, the source and destination row
+    argument lists and the cell's pull loads along z (``s_i[z - c_iz]``)."""
+    lat = get_lattice(name)
+    q = lat.q
+    srcs = ", ".join(f"s{i}" for i in range(q))
+    outs = ", ".join(f"d{i}" for i in range(q))
+    loads = ", ".join(f"s{i}[{_src_index(lat.c3[i, 2], 'z', 'z - 1', 'z + 1')}]" for i in range(q))
+    return f"{name.lower()}_{model}", q, srcs, outs, loads
+
+
 def row_source(name: str, model: str) -> str:
     """Source of the row-interior function: cells ``z0 <= z < z1`` of one row, raw pointers in.
 
@@ -184,14 +195,8 @@ def row_source(name: str, model: str) -> str:
     C's ``restrict``): the q source rows (old buffer) and the q output rows are disjoint, so LLVM
     vectorises the loop with no runtime alias checks and no staging copies.
     """
-    lat = get_lattice(name)
-    c = lat.c3
-    q = lat.q
-    tag = f"{name.lower()}_{model}"
-    srcs = ", ".join(f"s{i}" for i in range(q))
-    outs = ", ".join(f"d{i}" for i in range(q))
+    tag, q, srcs, outs, loads = _row_parts(name, model)
     store = "\n".join(f"            d{i}[z] = o[{i}]" for i in range(q))
-    loads = ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', 'z - 1', 'z + 1')}]" for i in range(q))
     L = ["@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)",
          f"def row_{tag}({srcs},",
          f"        {outs}, g0, g1, g2, z0, z1, has_force, k):",
@@ -228,13 +233,7 @@ def stream_row_source(name: str, model: str) -> str:
     not a stack array (SROA splits a stack array into per-row slices addressed through
     selects, which the vectoriser cannot analyse).
     """
-    lat = get_lattice(name)
-    c = lat.c3
-    q = lat.q
-    tag = f"{name.lower()}_{model}"
-    srcs = ", ".join(f"s{i}" for i in range(q))
-    outs = ", ".join(f"d{i}" for i in range(q))
-    loads = ", ".join(f"s{i}[{_src_index(c[i, 2], 'z', 'z - 1', 'z + 1')}]" for i in range(q))
+    tag, q, srcs, outs, loads = _row_parts(name, model)
     store = "\n".join(f"                buf[{i * BUF_W} + p + j] = o[{i}]" for i in range(q))
     L = ["@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)",
          f"def stream_{tag}({srcs},",
