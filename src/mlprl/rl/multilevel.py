@@ -92,6 +92,9 @@ class MultiLevelPolicy(nn.Module):
         self.register_buffer("filter_bypassed", torch.zeros(n_levels - 1, dtype=torch.bool))
         self._residual_init_log_std = float(residual_init_log_std)
         self._identity = nn.Identity()
+        self._bypassed: tuple[bool, ...] = (False,) * (n_levels - 1)
+        """Host copy of ``filter_bypassed`` (refreshed when the flags are set or loaded), so a
+        forward pass does not read the buffer back from its device."""
         with torch.no_grad():
             for k in range(1, n_levels):
                 self.reset_residual(k)
@@ -113,6 +116,7 @@ class MultiLevelPolicy(nn.Module):
         if not 0 <= j < self.n_levels - 1:
             raise ValueError(f"filter index must be in [0, {self.n_levels - 2}], got {j}")
         self.filter_bypassed[j] = bool(bypassed)
+        self._bypassed = tuple(self.filter_bypassed.tolist())
 
     @torch.no_grad()
     def reset_residual(self, k: int) -> None:
@@ -131,6 +135,7 @@ class MultiLevelPolicy(nn.Module):
         # checkpoints written before filter bypassing existed have no such buffer: none bypassed
         state_dict.setdefault(prefix + "filter_bypassed", torch.zeros_like(self.filter_bypassed))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self._bypassed = tuple(self.filter_bypassed.tolist())
 
     @property
     def active(self) -> tuple[int, int]:
@@ -146,8 +151,7 @@ class MultiLevelPolicy(nn.Module):
         """``hats`` of :func:`mlprl.rl.filters.filter_chain` for the active (or given) filters."""
         f = self.active[0] if n_filters is None else n_filters
         window, _ = self._split(obs)
-        bypassed = self.filter_bypassed.tolist()
-        chain = [self._identity if bypassed[j] else self.filters[j] for j in range(f)]
+        chain = [self._identity if self._bypassed[j] else self.filters[j] for j in range(f)]
         return filter_chain(window, chain)
 
     def gaussian_params(
