@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
 import sys
 import textwrap
 
+import llvmlite.binding
 import numpy as np
 import pytest
 
@@ -138,6 +140,37 @@ def test_streaming_store_rows_match_numpy_oracle(lattice, shape, dtype, atol):
                 np.testing.assert_allclose(
                     cpu.f, ref.f, rtol=0, atol=atol, err_msg=f"{collision} {config} {batch}"
                 )
+
+
+@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="x86 code")
+def test_streaming_rows_prefetch_and_use_the_wide_vectors():
+    """Code generation of the streaming rows (D3Q19 BGK, float32), read from the compiled
+    assembly: every line prefetches its q source lines ahead (``prefetcht0``), is stored with q
+    non-temporal stores (``vmovntps``), and on an AVX-512 host the cell arithmetic runs on
+    512-bit registers (``WideNoAliasCompiler``) while the plain row function keeps LLVM's
+    256-bit default."""
+    from numba import njit, types
+
+    from mlprl.lbm import kernels_generated as kg
+    from mlprl.lbm.stack import NoAliasCompiler, WideNoAliasCompiler
+
+    ptr = types.CPointer(types.float32)
+    k = types.UniTuple(types.float32, 17)
+    opts = dict(fastmath=True, error_model="numpy")  # fresh, uncached copies of the functions
+    stream_fn = njit(pipeline_class=WideNoAliasCompiler, **opts)(kg.stream_d3q19_bgk.py_func)
+    row_fn = njit(pipeline_class=NoAliasCompiler, **opts)(kg.row_d3q19_bgk.py_func)
+    stream_sig = (ptr,) * 43 + (types.intp, types.boolean, k)
+    row_sig = (ptr,) * 41 + (types.intp, types.intp, types.boolean, k)
+    stream_fn.compile(stream_sig)
+    row_fn.compile(row_sig)
+    stream = stream_fn.inspect_asm(stream_sig)
+    row = row_fn.inspect_asm(row_sig)
+    assert stream.count("prefetcht0") == 19
+    assert stream.count("vmovntps") == 19
+    assert "gather" not in stream and "gather" not in row
+    if "+avx512f" in llvmlite.binding.get_host_cpu_features().flatten():
+        assert stream.count("%zmm") > 500
+        assert row.count("%zmm") == 0 and row.count("%ymm") > 500
 
 
 def test_aligned_zeros_is_line_aligned_and_zero():

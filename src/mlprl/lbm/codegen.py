@@ -227,6 +227,13 @@ def stream_row_source(name: str, model: str) -> str:
     ``nz - n - 1..nz - 2`` into slots ``0..n - 1`` (slot ``n`` takes the other end node) and
     is stored from slot 1.
 
+    Before computing a line, each of the q source rows is prefetched ``PREFETCH_LINES`` lines
+    ahead (``prefetcht0``; rows are contiguous along ``y``, so near a row's end this reaches into
+    the next row the thread computes): with q concurrent read streams per thread the hardware
+    prefetchers fall behind. The function is compiled with :class:`WideNoAliasCompiler`
+    (512-bit vectors: one line of float32 per register). Both measured in
+    docs/performance-lbm.md.
+
     Two details decide whether LLVM vectorises the loop (checked with ``inspect_asm``): the
     scratch rows are ``BUF_W`` items apart, a literal (a runtime stride needs a run-time alias
     check per pair of the q rows, and LLVM gives up), and the scratch is a ``noalias`` argument,
@@ -235,7 +242,7 @@ def stream_row_source(name: str, model: str) -> str:
     """
     tag, q, srcs, outs, loads = _row_parts(name, model)
     store = "\n".join(f"                buf[{i * BUF_W} + p + j] = o[{i}]" for i in range(q))
-    L = ["@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)",
+    L = ["@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)",
          f"def stream_{tag}({srcs},",
          f"        {outs}, g0, g1, g2, ends, buf, nz, has_force, k):",
          "    n = cells_per_line(d0)",
@@ -250,8 +257,9 @@ def stream_row_source(name: str, model: str) -> str:
          "            p = 1",
          "        elif line == nl - 1:",
          "            a = zl - 1",
-         "            so = 1",
-         "        if has_force:",
+         "            so = 1"]
+    L += [f"        prefetch_line(s{i}, zl + PREFETCH_LINES * n)" for i in range(q)]
+    L += ["        if has_force:",
          "            for j in range(n):",
          "                z = a + j",
          f"                o = cell_{tag}_f(({loads},), g0[z], g1[z], g2[z], k)",
@@ -512,10 +520,13 @@ from .codes import (
 from .kernels_cpu import fix_node, gather_node
 from .stack import (
     LINE_BYTES,
+    PREFETCH_LINES,
     NoAliasCompiler,
+    WideNoAliasCompiler,
     array_address,
     array_pointer,
     cells_per_line,
+    prefetch_line,
     row_pointer,
     store_fence,
     stream_line,

@@ -33,10 +33,13 @@ from .codes import (
 from .kernels_cpu import fix_node, gather_node
 from .stack import (
     LINE_BYTES,
+    PREFETCH_LINES,
     NoAliasCompiler,
+    WideNoAliasCompiler,
     array_address,
     array_pointer,
     cells_per_line,
+    prefetch_line,
     row_pointer,
     store_fence,
     stream_line,
@@ -176,7 +179,7 @@ def node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
     fn[b, 8, x, y, z] = o[8]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -192,6 +195,15 @@ def stream_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j
@@ -560,7 +572,7 @@ def node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
     fn[b, 8, x, y, z] = o[8]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -576,6 +588,15 @@ def stream_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j
@@ -933,7 +954,7 @@ def node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind
     fn[b, 8, x, y, z] = o[8]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -949,6 +970,15 @@ def stream_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j
@@ -1425,7 +1455,7 @@ def row_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s1
             d18[z] = o[18]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -1441,6 +1471,25 @@ def stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
+        prefetch_line(s9, zl + PREFETCH_LINES * n)
+        prefetch_line(s10, zl + PREFETCH_LINES * n)
+        prefetch_line(s11, zl + PREFETCH_LINES * n)
+        prefetch_line(s12, zl + PREFETCH_LINES * n)
+        prefetch_line(s13, zl + PREFETCH_LINES * n)
+        prefetch_line(s14, zl + PREFETCH_LINES * n)
+        prefetch_line(s15, zl + PREFETCH_LINES * n)
+        prefetch_line(s16, zl + PREFETCH_LINES * n)
+        prefetch_line(s17, zl + PREFETCH_LINES * n)
+        prefetch_line(s18, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j
@@ -2029,7 +2078,7 @@ def row_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s1
             d18[z] = o[18]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -2045,6 +2094,25 @@ def stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
+        prefetch_line(s9, zl + PREFETCH_LINES * n)
+        prefetch_line(s10, zl + PREFETCH_LINES * n)
+        prefetch_line(s11, zl + PREFETCH_LINES * n)
+        prefetch_line(s12, zl + PREFETCH_LINES * n)
+        prefetch_line(s13, zl + PREFETCH_LINES * n)
+        prefetch_line(s14, zl + PREFETCH_LINES * n)
+        prefetch_line(s15, zl + PREFETCH_LINES * n)
+        prefetch_line(s16, zl + PREFETCH_LINES * n)
+        prefetch_line(s17, zl + PREFETCH_LINES * n)
+        prefetch_line(s18, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j
@@ -2598,7 +2666,7 @@ def row_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11,
             d18[z] = o[18]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -2614,6 +2682,25 @@ def stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
+        prefetch_line(s9, zl + PREFETCH_LINES * n)
+        prefetch_line(s10, zl + PREFETCH_LINES * n)
+        prefetch_line(s11, zl + PREFETCH_LINES * n)
+        prefetch_line(s12, zl + PREFETCH_LINES * n)
+        prefetch_line(s13, zl + PREFETCH_LINES * n)
+        prefetch_line(s14, zl + PREFETCH_LINES * n)
+        prefetch_line(s15, zl + PREFETCH_LINES * n)
+        prefetch_line(s16, zl + PREFETCH_LINES * n)
+        prefetch_line(s17, zl + PREFETCH_LINES * n)
+        prefetch_line(s18, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j
@@ -3227,7 +3314,7 @@ def row_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s1
             d26[z] = o[26]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -3243,6 +3330,33 @@ def stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
+        prefetch_line(s9, zl + PREFETCH_LINES * n)
+        prefetch_line(s10, zl + PREFETCH_LINES * n)
+        prefetch_line(s11, zl + PREFETCH_LINES * n)
+        prefetch_line(s12, zl + PREFETCH_LINES * n)
+        prefetch_line(s13, zl + PREFETCH_LINES * n)
+        prefetch_line(s14, zl + PREFETCH_LINES * n)
+        prefetch_line(s15, zl + PREFETCH_LINES * n)
+        prefetch_line(s16, zl + PREFETCH_LINES * n)
+        prefetch_line(s17, zl + PREFETCH_LINES * n)
+        prefetch_line(s18, zl + PREFETCH_LINES * n)
+        prefetch_line(s19, zl + PREFETCH_LINES * n)
+        prefetch_line(s20, zl + PREFETCH_LINES * n)
+        prefetch_line(s21, zl + PREFETCH_LINES * n)
+        prefetch_line(s22, zl + PREFETCH_LINES * n)
+        prefetch_line(s23, zl + PREFETCH_LINES * n)
+        prefetch_line(s24, zl + PREFETCH_LINES * n)
+        prefetch_line(s25, zl + PREFETCH_LINES * n)
+        prefetch_line(s26, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j
@@ -4007,7 +4121,7 @@ def row_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s1
             d26[z] = o[26]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -4023,6 +4137,33 @@ def stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
+        prefetch_line(s9, zl + PREFETCH_LINES * n)
+        prefetch_line(s10, zl + PREFETCH_LINES * n)
+        prefetch_line(s11, zl + PREFETCH_LINES * n)
+        prefetch_line(s12, zl + PREFETCH_LINES * n)
+        prefetch_line(s13, zl + PREFETCH_LINES * n)
+        prefetch_line(s14, zl + PREFETCH_LINES * n)
+        prefetch_line(s15, zl + PREFETCH_LINES * n)
+        prefetch_line(s16, zl + PREFETCH_LINES * n)
+        prefetch_line(s17, zl + PREFETCH_LINES * n)
+        prefetch_line(s18, zl + PREFETCH_LINES * n)
+        prefetch_line(s19, zl + PREFETCH_LINES * n)
+        prefetch_line(s20, zl + PREFETCH_LINES * n)
+        prefetch_line(s21, zl + PREFETCH_LINES * n)
+        prefetch_line(s22, zl + PREFETCH_LINES * n)
+        prefetch_line(s23, zl + PREFETCH_LINES * n)
+        prefetch_line(s24, zl + PREFETCH_LINES * n)
+        prefetch_line(s25, zl + PREFETCH_LINES * n)
+        prefetch_line(s26, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j
@@ -4728,7 +4869,7 @@ def row_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11,
             d26[z] = o[26]
 
 
-@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+@njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, ends, buf, nz, has_force, k):
     n = cells_per_line(d0)
@@ -4744,6 +4885,33 @@ def stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s
         elif line == nl - 1:
             a = zl - 1
             so = 1
+        prefetch_line(s0, zl + PREFETCH_LINES * n)
+        prefetch_line(s1, zl + PREFETCH_LINES * n)
+        prefetch_line(s2, zl + PREFETCH_LINES * n)
+        prefetch_line(s3, zl + PREFETCH_LINES * n)
+        prefetch_line(s4, zl + PREFETCH_LINES * n)
+        prefetch_line(s5, zl + PREFETCH_LINES * n)
+        prefetch_line(s6, zl + PREFETCH_LINES * n)
+        prefetch_line(s7, zl + PREFETCH_LINES * n)
+        prefetch_line(s8, zl + PREFETCH_LINES * n)
+        prefetch_line(s9, zl + PREFETCH_LINES * n)
+        prefetch_line(s10, zl + PREFETCH_LINES * n)
+        prefetch_line(s11, zl + PREFETCH_LINES * n)
+        prefetch_line(s12, zl + PREFETCH_LINES * n)
+        prefetch_line(s13, zl + PREFETCH_LINES * n)
+        prefetch_line(s14, zl + PREFETCH_LINES * n)
+        prefetch_line(s15, zl + PREFETCH_LINES * n)
+        prefetch_line(s16, zl + PREFETCH_LINES * n)
+        prefetch_line(s17, zl + PREFETCH_LINES * n)
+        prefetch_line(s18, zl + PREFETCH_LINES * n)
+        prefetch_line(s19, zl + PREFETCH_LINES * n)
+        prefetch_line(s20, zl + PREFETCH_LINES * n)
+        prefetch_line(s21, zl + PREFETCH_LINES * n)
+        prefetch_line(s22, zl + PREFETCH_LINES * n)
+        prefetch_line(s23, zl + PREFETCH_LINES * n)
+        prefetch_line(s24, zl + PREFETCH_LINES * n)
+        prefetch_line(s25, zl + PREFETCH_LINES * n)
+        prefetch_line(s26, zl + PREFETCH_LINES * n)
         if has_force:
             for j in range(n):
                 z = a + j

@@ -28,8 +28,10 @@ import platform
 import numpy as np
 from llvmlite import ir
 from numba import types
-from numba.core import cgutils
+from numba.core import cgutils, lowering
 from numba.core.compiler import CompilerBase, DefaultPassBuilder
+from numba.core.compiler_machinery import PassManager, register_pass
+from numba.core.typed_passes import NativeLowering
 from numba.extending import intrinsic
 
 
@@ -60,18 +62,106 @@ def row_pointer(typingctx, arr, i0, i1, i2, i3):
     return types.CPointer(arr.dtype)(arr, i0, i1, i2, i3), codegen
 
 
+class _VectorWidthAttributes(ir.values.FunctionAttributes):
+    """LLVM function attributes plus the string attributes that set the vector width."""
+
+    def __init__(self, bits: int):
+        super().__init__()
+        self.bits = bits
+
+    def _to_list(self, ret_type):
+        return super()._to_list(ret_type) + [
+            f'"prefer-vector-width"="{self.bits}"',
+            f'"min-legal-vector-width"="{self.bits}"',
+        ]
+
+
+def _row_lowering(vector_bits: int | None):
+    """numba's lowering class, with the lowered function marked ``noinline`` and, if
+    ``vector_bits`` is given, compiled for vectors of that width.
+
+    ``noinline`` keeps the function's own code generation attributes: inlined into its caller
+    (the ``prange`` step kernel), it would be compiled with the caller's vector width.
+    """
+
+    class RowLower(lowering.Lower):
+        def lower(self):
+            add_ir_module = self.library.add_ir_module
+            name = self.fndesc.mangled_name
+
+            def add_marked(module):
+                for fn in module.functions:
+                    if fn.name == name and not fn.is_declaration:
+                        attrs = (_VectorWidthAttributes(vector_bits) if vector_bits
+                                 else ir.values.FunctionAttributes())
+                        for a in fn.attributes:
+                            if a != "alwaysinline":
+                                attrs.add(a)
+                        attrs.add("noinline")
+                        fn.attributes = attrs
+                add_ir_module(module)
+
+            self.library.add_ir_module = add_marked
+            try:
+                super().lower()
+            finally:
+                del self.library.add_ir_module
+
+    return RowLower
+
+
+def _lowering_pass(name: str, lower_class):
+    """A registered copy of numba's ``NativeLowering`` pass that lowers with ``lower_class``."""
+    cls = type(name, (NativeLowering,), {"_name": f"mlprl_{name}",
+                                         "lowering_class": property(lambda self: lower_class)})
+    return register_pass(mutates_CFG=True, analysis_only=False)(cls)
+
+
+#: vector width (bits) of the streaming-row functions (:class:`WideNoAliasCompiler`). LLVM's
+#: x86 tuning prefers 256-bit vectors even on AVX-512 hosts (``prefer-256-bit``); a streaming
+#: row is computed one cache line (16 float32) at a time, one 512-bit register per population,
+#: which is 1.15x faster on one core at D3Q19 256^3 (docs/performance-lbm.md). Hosts without
+#: AVX-512 use their widest vectors, so the attribute is harmless there.
+WIDE_VECTOR_BITS = 512
+_RowNativeLowering = _lowering_pass("row_native_lowering", _row_lowering(None))
+_WideRowNativeLowering = _lowering_pass("wide_row_native_lowering",
+                                        _row_lowering(WIDE_VECTOR_BITS))
+
+
 class NoAliasCompiler(CompilerBase):
     """Numba's nopython pipeline with every pointer argument of the function marked ``noalias``.
 
     For a function whose pointer arguments address disjoint memory (the q source rows of one
     buffer and the q destination rows of the other), this is the C ``restrict`` qualifier: LLVM
     then vectorises loops over those rows without runtime alias checks. The caller guarantees
-    that no two arguments overlap where one of them is written.
+    that no two arguments overlap where one of them is written. The function is never inlined
+    (:func:`_row_lowering`).
     """
+
+    _lowering = _RowNativeLowering
 
     def define_pipelines(self):
         self.state.flags.noalias = True
-        return [DefaultPassBuilder.define_nopython_pipeline(self.state)]
+        pm = PassManager("nopython_rows")
+        for part in (DefaultPassBuilder.define_untyped_pipeline(self.state),
+                     DefaultPassBuilder.define_typed_pipeline(self.state),
+                     DefaultPassBuilder.define_nopython_lowering_pipeline(self.state)):
+            pm.passes.extend(part.passes)
+        pm.passes[:] = [(self._lowering, d) if p is NativeLowering else (p, d)
+                        for p, d in pm.passes]
+        pm.finalize()
+        return [pm]
+
+
+class WideNoAliasCompiler(NoAliasCompiler):
+    """:class:`NoAliasCompiler` for :data:`WIDE_VECTOR_BITS`-bit vectors.
+
+    Used for the streaming rows only: on the short rows of the plain path (the environments'
+    grids, 10-20 cells) the 512-bit row function was slower than the 256-bit one (measured at
+    D3Q19 60x60x20, one thread: 58 against 65-73 MLUPS), on 64^3 faster (82 against 70).
+    """
+
+    _lowering = _WideRowNativeLowering
 
 
 # ---------------------------------------------------------------- non-temporal row stores
@@ -82,6 +172,11 @@ LINE_BYTES = 64
 #: this many bytes; smaller grids, likely to stay in the last-level cache, use plain stores
 #: (chosen by measurement: docs/performance-lbm.md)
 NT_MIN_BYTES = 64 << 20
+#: the streaming rows prefetch each source row this many cache lines ahead of the line being
+#: computed (rows are contiguous along y, so near a row's end this is the next row's start):
+#: with 19 (D3Q19) concurrent read streams per thread the hardware prefetchers fall behind
+#: (measured: docs/performance-lbm.md)
+PREFETCH_LINES = 24
 
 
 def aligned_zeros(shape, dtype) -> np.ndarray:
@@ -183,3 +278,25 @@ def store_fence(typingctx):
         return context.get_dummy_value()
 
     return types.void(), codegen
+
+
+@intrinsic
+def prefetch_line(typingctx, ptr, i):
+    """``prefetch_line(p, i)``: hint the hardware to bring the cache line holding ``p[i]`` into
+    the cache (``prefetcht0``). Only a hint: an address outside any allocation is not read and
+    does not fault."""
+    if not (isinstance(ptr, types.CPointer) and isinstance(i, types.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        p, idx = args
+        idx = context.cast(builder, idx, signature.args[1], types.intp)
+        i8p = ir.IntType(8).as_pointer()
+        addr = builder.bitcast(builder.gep(p, [idx]), i8p)
+        i32 = ir.IntType(32)
+        fnty = ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "llvm.prefetch.p0i8")
+        builder.call(fn, [addr, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return types.void(ptr, i), codegen
