@@ -147,6 +147,9 @@ class NoAliasCompiler(CompilerBase):
                      DefaultPassBuilder.define_typed_pipeline(self.state),
                      DefaultPassBuilder.define_nopython_lowering_pipeline(self.state)):
             pm.passes.extend(part.passes)
+        if sum(p is NativeLowering for p, _ in pm.passes) != 1:
+            raise RuntimeError("numba's nopython pipeline changed: expected one NativeLowering "
+                               "pass to replace (mlprl.lbm.stack.NoAliasCompiler)")
         pm.passes[:] = [(self._lowering, d) if p is NativeLowering else (p, d)
                         for p, d in pm.passes]
         pm.finalize()
