@@ -188,6 +188,17 @@ def _row_parts(name: str, model: str) -> tuple[str, int, str, str, str]:
     return f"{name.lower()}_{model}", q, srcs, outs, loads
 
 
+def _cell_loops(tag: str, loads: str, store: str, ind: str, loop: str, index: str = "") -> list[str]:
+    """The row functions' two cell loops, with and without forcing, at indent ``ind``: ``loop``
+    heads each loop, ``index`` (optional) is its first body line, ``store`` writes ``o``."""
+    body = ind + "        "
+    head = [ind + "    " + loop] + ([body + index] if index else [])
+    return ([ind + "if has_force:"] + head
+            + [body + f"o = cell_{tag}_f(({loads},), g0[z], g1[z], g2[z], k)", store]
+            + [ind + "else:"] + head
+            + [body + f"o = cell_{tag}(({loads},), k)", store])
+
+
 def row_source(name: str, model: str) -> str:
     """Source of the row-interior function: cells ``z0 <= z < z1`` of one row, raw pointers in.
 
@@ -199,15 +210,8 @@ def row_source(name: str, model: str) -> str:
     store = "\n".join(f"            d{i}[z] = o[{i}]" for i in range(q))
     L = ["@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)",
          f"def row_{tag}({srcs},",
-         f"        {outs}, g0, g1, g2, z0, z1, has_force, k):",
-         "    if has_force:",
-         "        for z in range(z0, z1):",
-         f"            o = cell_{tag}_f(({loads},), g0[z], g1[z], g2[z], k)",
-         store,
-         "    else:",
-         "        for z in range(z0, z1):",
-         f"            o = cell_{tag}(({loads},), k)",
-         store]
+         f"        {outs}, g0, g1, g2, z0, z1, has_force, k):"]
+    L += _cell_loops(tag, loads, store, "    ", "for z in range(z0, z1):")
     return "\n".join(L) + "\n"
 
 
@@ -259,17 +263,8 @@ def stream_row_source(name: str, model: str) -> str:
          "            a = zl - 1",
          "            so = 1"]
     L += [f"        prefetch_line(s{i}, zl + PREFETCH_LINES * n)" for i in range(q)]
-    L += ["        if has_force:",
-         "            for j in range(n):",
-         "                z = a + j",
-         f"                o = cell_{tag}_f(({loads},), g0[z], g1[z], g2[z], k)",
-         store,
-         "        else:",
-         "            for j in range(n):",
-         "                z = a + j",
-         f"                o = cell_{tag}(({loads},), k)",
-         store,
-         "        if line == 0:"]
+    L += _cell_loops(tag, loads, store, "        ", "for j in range(n):", "z = a + j")
+    L += ["        if line == 0:"]
     L += [f"            buf[{i * BUF_W}] = ends[{2 * i}]" for i in range(q)]
     L += ["        if line == nl - 1:"]
     L += [f"            buf[{i * BUF_W} + n] = ends[{2 * i + 1}]" for i in range(q)]
