@@ -142,13 +142,38 @@ def test_streaming_store_rows_match_numpy_oracle(lattice, shape, dtype, atol):
                 )
 
 
-@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="x86 code")
-def test_streaming_rows_prefetch_and_use_the_wide_vectors():
-    """Code generation of the streaming rows (D3Q19 BGK, float32), read from the compiled
-    assembly: every line prefetches its q source lines ahead (``prefetcht0``), is stored with q
-    non-temporal stores (``vmovntps``), and on an AVX-512 host the cell arithmetic runs on
-    512-bit registers (``WideNoAliasCompiler``) while the plain row function keeps LLVM's
-    256-bit default."""
+def _host_vector_bytes() -> int:
+    """Widest float vector register of this host, from LLVM's reading of its CPU features (the
+    same reading numba's ``host`` target compiles for): 64 bytes with AVX-512F, 32 with AVX, 16
+    otherwise."""
+    features = llvmlite.binding.get_host_cpu_features()
+    if features.get("avx512f", False):
+        return 64
+    if features.get("avx", False):
+        return 32
+    return 16
+
+
+def _check_streaming_asm(stream: str, row: str, q: int, vector_bytes: int) -> None:
+    """What the streaming-row code generation promises, on any x86-64 host: each line prefetches
+    its q source lines (``prefetcht0``), the q stored lines are written only by non-temporal
+    stores (``vmovntps``) that cover each 64-byte line exactly (q stores per line with 512-bit
+    registers, 2q with 256-bit, 4q with 128-bit), no gathers; and on an AVX-512 host the cell
+    arithmetic of the streaming row runs on 512-bit registers while the plain row function keeps
+    LLVM's 256-bit default."""
+    register = {64: "%zmm", 32: "%ymm", 16: "%xmm"}[vector_bytes]
+    nt_lines = [ln for ln in stream.splitlines() if "vmovntps" in ln]
+    assert stream.count("prefetcht0") == q, "streaming row: one prefetch per source line"
+    assert len(nt_lines) == q * (LINE_BYTES // vector_bytes), "non-temporal stores per line"
+    assert all(register in ln for ln in nt_lines), f"non-temporal stores from {register}"
+    assert "gather" not in stream and "gather" not in row
+    if vector_bytes == 64:
+        assert stream.count("%zmm") > 500
+        assert row.count("%zmm") == 0 and row.count("%ymm") > 500
+
+
+def _compiled_d3q19_asm() -> tuple[str, str]:
+    """Assembly of fresh, uncached copies of the D3Q19 BGK float32 streaming and plain rows."""
     from numba import njit, types
 
     from mlprl.lbm import kernels_generated as kg
@@ -156,21 +181,34 @@ def test_streaming_rows_prefetch_and_use_the_wide_vectors():
 
     ptr = types.CPointer(types.float32)
     k = types.UniTuple(types.float32, 17)
-    opts = dict(fastmath=True, error_model="numpy")  # fresh, uncached copies of the functions
+    opts = dict(fastmath=True, error_model="numpy")
     stream_fn = njit(pipeline_class=WideNoAliasCompiler, **opts)(kg.stream_d3q19_bgk.py_func)
     row_fn = njit(pipeline_class=NoAliasCompiler, **opts)(kg.row_d3q19_bgk.py_func)
     stream_sig = (ptr,) * 43 + (types.intp, types.boolean, k)
     row_sig = (ptr,) * 41 + (types.intp, types.intp, types.boolean, k)
     stream_fn.compile(stream_sig)
     row_fn.compile(row_sig)
-    stream = stream_fn.inspect_asm(stream_sig)
-    row = row_fn.inspect_asm(row_sig)
-    assert stream.count("prefetcht0") == 19
-    assert stream.count("vmovntps") == 19
-    assert "gather" not in stream and "gather" not in row
-    if "+avx512f" in llvmlite.binding.get_host_cpu_features().flatten():
-        assert stream.count("%zmm") > 500
-        assert row.count("%zmm") == 0 and row.count("%ymm") > 500
+    return stream_fn.inspect_asm(stream_sig), row_fn.inspect_asm(row_sig)
+
+
+@pytest.mark.skipif(platform.machine().lower() not in ("x86_64", "amd64"), reason="x86 code")
+def test_streaming_rows_prefetch_and_use_the_wide_vectors():
+    """Code generation of the streaming rows (D3Q19 BGK, float32), read from the compiled
+    assembly against what holds on this host (:func:`_check_streaming_asm`): q prefetches and
+    non-temporal stores covering each 64-byte line at the host's vector width; 512-bit cell
+    arithmetic only where the host has AVX-512. The check must also reject a stream function
+    that lost its prefetches and streaming stores: the plain row function is exactly that."""
+    stream, row = _compiled_d3q19_asm()
+    width = _host_vector_bytes()
+    _check_streaming_asm(stream, row, q=19, vector_bytes=width)
+    with pytest.raises(AssertionError):  # no prefetch, plain stores: must fail
+        _check_streaming_asm(row, row, q=19, vector_bytes=width)
+    no_nt = "\n".join(ln for ln in stream.splitlines() if "vmovntps" not in ln)
+    with pytest.raises(AssertionError):  # prefetches kept, streaming stores lost
+        _check_streaming_asm(no_nt, row, q=19, vector_bytes=width)
+    no_pf = stream.replace("prefetcht0", "nop")
+    with pytest.raises(AssertionError):  # streaming stores kept, prefetches lost
+        _check_streaming_asm(no_pf, row, q=19, vector_bytes=width)
 
 
 def test_aligned_zeros_is_line_aligned_and_zero():
