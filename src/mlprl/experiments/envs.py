@@ -35,7 +35,7 @@ import math
 import os
 import re
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,9 +43,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from mlprl.experiments.config import GENERIC_SUITE, ConfigError, EnvSettings, ExperimentConfig
-
-EnvFactory = Callable[[], gym.Env]
+from mlprl.experiments.config import GENERIC_SUITE, ConfigError, EnvSettings
 
 
 class EnvUnavailable(ValueError):
@@ -425,25 +423,6 @@ def make_env(
     return HistoryWindow(inner, length=env.history_length)
 
 
-def make_factories(
-    config: ExperimentConfig, wrap: Callable[[gym.Env, int], gym.Env] | None = None
-) -> list[EnvFactory]:
-    """Zero-argument env factories, coarse to fine, for the levels the config uses.
-
-    ``wrap(env, index)`` (optional) wraps each made env, e.g. with a cost meter.
-    """
-    plan = plan_ladder(config.env, config.devices.sim_device)
-
-    def factory(i: int) -> EnvFactory:
-        def make() -> gym.Env:
-            env = make_env(plan, i, config.env)
-            return wrap(env, i) if wrap is not None else env
-
-        return make
-
-    return [factory(i) for i in range(len(plan.make_kwargs))]
-
-
 def resolve_level(level: str | int, n_levels: int, where: str = "level") -> int:
     """``finest``/``coarsest``/an index (negative counts from the finest) -> index in [0, n)."""
     if level == "finest":
@@ -523,14 +502,3 @@ def task_suite(env: EnvSettings | str, suite: str) -> list[Task]:
         xy = tuple(float(v) for v in target)
         tasks.append(Task(f"({xy[0]:.2f}, {xy[1]:.2f})", {"target": xy}))
     return tasks
-
-
-def default_suite(env_id: str) -> str:
-    """The suite used when a config names none that fits (first suite of the family)."""
-    fam = family_of(env_id)
-    if fam.generic:
-        return GENERIC_SUITE
-    if fam.kind == "attitude":
-        return "jfc21"
-    sets = _import(fam.tasks_module, fam).TASK_SETS
-    return next(iter(sets))
