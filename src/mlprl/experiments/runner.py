@@ -70,24 +70,36 @@ EVAL_KEYS = ("avg_reward_per_step", "success_ratio", "pre_exits", "stable_durati
 
 
 def apply_devices(config: ExperimentConfig) -> None:
-    """Thread counts of the learner (torch) and the simulation (numba); check the devices exist."""
+    """Thread counts of the learner (torch) and the simulation (numba); check the devices exist.
+
+    Order matters: numba's OpenMP threading layer shares torch's ``libgomp`` and, when it starts
+    its thread pool (at the first ``numba.set_num_threads``), sets OpenMP's thread count to
+    ``NUMBA_NUM_THREADS`` (all cores), which silently overrode an earlier
+    ``torch.set_num_threads``: two 1-thread training processes then ran torch with 2 threads
+    each on 2 cores. So numba is set first, torch second, and torch's count is checked."""
     import torch
 
     d = config.devices
-    torch.set_num_threads(d.learner_threads)
     if d.learner_device == "cuda" and not torch.cuda.is_available():
         raise ConfigError("config field 'devices.learner_device': cuda requested but torch sees no GPU")
     try:
         import numba
     except ImportError:  # pragma: no cover - numba is a dependency
-        return
-    limit = int(numba.config.NUMBA_NUM_THREADS)
-    if d.sim_threads > limit:
-        raise ConfigError(
-            f"config field 'devices.sim_threads': at most {limit} on this machine "
-            f"(numba's NUMBA_NUM_THREADS), got {d.sim_threads}"
+        numba = None
+    if numba is not None:
+        limit = int(numba.config.NUMBA_NUM_THREADS)
+        if d.sim_threads > limit:
+            raise ConfigError(
+                f"config field 'devices.sim_threads': at most {limit} on this machine "
+                f"(numba's NUMBA_NUM_THREADS), got {d.sim_threads}"
+            )
+        numba.set_num_threads(d.sim_threads)
+    torch.set_num_threads(d.learner_threads)
+    if torch.get_num_threads() != d.learner_threads:  # pragma: no cover - a torch/numba change
+        raise RuntimeError(
+            f"torch runs {torch.get_num_threads()} threads after set_num_threads("
+            f"{d.learner_threads}); the threading layers of torch and numba disagree"
         )
-    numba.set_num_threads(d.sim_threads)
 
 
 def deterministic_policy(method: Any):
