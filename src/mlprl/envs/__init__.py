@@ -1,23 +1,13 @@
 """Gymnasium environments with resolution levels.
 
-Importing ``mlprl.envs`` registers the environment ids below; entry points are strings, so
-nothing heavy is imported until an environment is made.
+Importing ``mlprl.envs`` registers the ids of :data:`mlprl.envs.registration.ENV_SPECS`
+(``mlprl/JetFlowControl-v0``, ``mlprl/FishCruising-v0``, ``mlprl/ToyAttitude-v0``); entry points
+are strings, so nothing heavy is imported until an environment is made. Without importing this
+package first, prefix the id with it: ``gymnasium.make("mlprl.envs:mlprl/ToyAttitude-v0")``.
 """
 
-from gymnasium.envs.registration import register, registry
+from mlprl.envs.registration import ENV_SPECS, register_envs
 
-_ENVS = {
-    "mlprl/JetFlowControl-v0": dict(
-        entry_point="mlprl.envs.jfc.env:JetFlowControlEnv", max_episode_steps=200
-    ),
-    "mlprl/FishCruising-v0": dict(
-        entry_point="mlprl.envs.fish.env:FishCruisingEnv", max_episode_steps=50
-    ),
-    "mlprl/ToyAttitude-v0": dict(
-        entry_point="mlprl.envs.toy:ToyAttitudeEnv", max_episode_steps=200
-    ),
-}
+__all__ = ["ENV_SPECS", "register_envs"]
 
-for _env_id, _kwargs in _ENVS.items():
-    if _env_id not in registry:
-        register(id=_env_id, **_kwargs)
+register_envs()
