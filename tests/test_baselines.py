@@ -11,7 +11,7 @@ import torch
 
 from mlprl.envs.toy import make_toy_ladder
 from mlprl.rl.api import MethodConfig, PIDConfig, load_method, make_method
-from mlprl.rl.baselines import LOG10_GAIN_RANGES, pid_action
+from mlprl.rl.baseline_pid import LOG10_GAIN_RANGES, pid_action
 from mlprl.rl.config import SACConfig
 
 torch.set_num_threads(1)

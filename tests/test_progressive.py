@@ -12,7 +12,7 @@ import torch
 from mlprl.envs.toy import ToyAttitudeEnv, make_toy_ladder
 from mlprl.rl.api import MethodConfig, PlateauConfig, load_method, make_method
 from mlprl.rl.config import SACConfig
-from mlprl.rl.progressive import PlateauTracker
+from mlprl.rl.plateau import PlateauTracker
 
 torch.set_num_threads(1)
 

@@ -1,6 +1,6 @@
 """State filters of the multi-level method: undercomplete auto-encoders chained down the levels.
 
-With m levels (k = 1 coarsest ... m finest, DESIGN.md section 1) the filter F(. | delta_k) maps a
+With m levels (k = 1 coarsest ... m finest) the filter F(. | delta_k) maps a
 window from the space of level k+1 into that of level k (same dimension in and out, narrower in
 the middle), and the filters chain down to the coarsest level:
 

@@ -1,6 +1,6 @@
 """The multi-level policy: chained filters, a base module and residual modules summed pre-squash.
 
-Policy (DESIGN.md section 1, eq. 9; levels 0-based here, 0 = coarsest): with ``f`` active filters
+Policy (the paper's eq. 9; levels 0-based here, 0 = coarsest): with ``f`` active filters
 the input window is taken to live at level ``f``; ``hats = filter_chain(s^p, filters[:f])`` gives
 ``hats[j]`` at every level j <= f, and
 

@@ -1,0 +1,456 @@
+"""The staged SAC loop shared by every SAC method (progressive, sac, sac-mr).
+
+:class:`StagedSACTrainer` runs a plan of stages (:class:`mlprl.rl.method.StagePlan`), each a number
+of environment steps at one ladder level, with one SAC learner and one replay buffer:
+
+- at a stage start, the buffer is cleared if the stage's level differs from the previous stage's
+  (the buffer is kept between consecutive stages at one resolution); the entropy coefficient,
+  networks and optimisers carry on;
+- the very first stage collects ``sac.learning_starts`` transitions with uniform random actions
+  before its first update; a later stage that starts with an empty buffer (a resolution change)
+  collects ``min(sac.learning_starts, sac.batch_size)`` transitions with the current stochastic
+  policy first (the point of coarse pre-training is not to start again from scratch, and a
+  filter stage may be short);
+- after every environment step, ``sac.gradient_steps`` updates every ``sac.train_freq`` steps,
+  with the stage's update flags (:meth:`StagedSACTrainer._update_kwargs`);
+- a stage ends on its step budget, on its wall budget (``stage_wall_fractions``), on the total
+  wall budget, or on the optional plateau rule (:class:`mlprl.rl.plateau.PlateauTracker`).
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from mlprl.rl.buffer import ReplayBuffer
+from mlprl.rl.checkpoint import (
+    buffer_arrays,
+    read_arrays,
+    read_manifest,
+    read_tensors,
+    rng_from_json,
+    rng_state_to_json,
+    write_checkpoint,
+)
+from mlprl.rl.method import (
+    API_VERSION,
+    Callback,
+    EnvFactory,
+    EpisodeEvent,
+    Event,
+    Method,
+    StageEvent,
+    StagePlan,
+    StepEvent,
+)
+from mlprl.rl.method_config import MethodConfig
+from mlprl.rl.obs import ObsLayout
+from mlprl.rl.plateau import PlateauTracker
+from mlprl.rl.sac import SAC
+
+
+class StagedSACTrainer(Method):
+    """A plan of SAC stages over a ladder of environments (see the module docstring).
+
+    Subclasses define the plan (:meth:`_make_plan`), the learner (:meth:`_make_learner`), what a
+    stage start changes (:meth:`_configure_stage`) and the update flags (:meth:`_update_kwargs`).
+    """
+
+    def __init__(self, env_factories: Sequence[EnvFactory], config: MethodConfig) -> None:
+        self.env_factories = list(env_factories)
+        if not self.env_factories:
+            raise ValueError("env_factories must hold at least one factory")
+        self.config = config
+        self._plan = self._make_plan()
+        if config.stage_wall_fractions is not None and len(config.stage_wall_fractions) != len(
+            self._plan
+        ):
+            raise ValueError(
+                f"stage_wall_fractions must have one entry per stage ({len(self._plan)} for "
+                f"{self.name}), got {len(config.stage_wall_fractions)}"
+            )
+        level0 = self._plan[0].level
+        env = self.env_factories[level0]()
+        self.layout, self.action_dim = check_spaces(env)
+        self._env: gym.Env | None = env
+        self._env_level: int | None = level0
+        self.learner = self._make_learner()
+        sac = config.sac
+        self.buffer = ReplayBuffer(
+            self.layout.flat_dim, self.action_dim, sac.buffer_size, seed=sac.seed + 2
+        )
+        self.rng = np.random.default_rng(config.seed)
+        self.global_step = 0
+        self.stage_index = 0
+        self.stage_step = 0
+        self.lattice_updates_total = 0
+        self.stage_timeline: list[dict[str, Any]] = []
+        self._stage_started = False
+        self._update_after = 0
+        self._random_until = 0
+        self._train_wall_s = 0.0
+        self._plateau = PlateauTracker(config.plateau)
+        self._obs: np.ndarray | None = None
+        self._ep_return = 0.0
+        self._ep_len = 0
+        self._ckpt_every: int | None = None
+        self._ckpt_fn = None
+        self._callback: Callback | None = None
+        self._stop = False
+        self._last_metrics: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ subclass hooks
+    @abc.abstractmethod
+    def _make_plan(self) -> list[StagePlan]: ...
+
+    @abc.abstractmethod
+    def _make_learner(self) -> SAC: ...
+
+    def _configure_stage(self, plan: StagePlan) -> None:
+        """Set active modules / trained parameters for the stage (also called on resume)."""
+
+    def _update_kwargs(self, plan: StagePlan) -> dict[str, Any]:
+        """Keyword arguments of :meth:`SAC.update` for the stage."""
+        return {}
+
+    def _stage_end_note(self, plan: StagePlan) -> str | None:
+        """Work done when a stage ends, before its end event (a one-line note for it, or None)."""
+        return None
+
+    _method_names: tuple[str, ...] = ()
+    """Manifest method names :meth:`load` accepts."""
+
+    def _init_kwargs(self) -> dict[str, Any]:
+        """Extra constructor arguments saved in the manifest."""
+        return {}
+
+    # ------------------------------------------------------------------ public interface
+    @property
+    def stage_plan(self) -> list[StagePlan]:
+        return list(self._plan)
+
+    @property
+    def last_metrics(self) -> dict[str, float]:
+        """Metrics of the most recent gradient update."""
+        return dict(self._last_metrics)
+
+    def act(self, obs: dict[str, np.ndarray], deterministic: bool = True) -> np.ndarray:
+        return self.learner.act(self.layout.flatten(obs), deterministic=deterministic)
+
+    def policy_variants(self) -> dict[str, Callable[[dict[str, np.ndarray]], np.ndarray]]:
+        return {"final": lambda obs: self.act(obs, deterministic=True)}
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+        self._env = None
+        self._env_level = None
+        self._obs = None
+
+    def train(self, callback: Callback | None = None) -> None:
+        self._callback = callback
+        self._stop = False
+        try:
+            while not self.finished and not self._stop:
+                if not self._stage_started:
+                    self._begin_stage()
+                    continue
+                plan = self._plan[self.stage_index]
+                reason = self._stage_end_reason(plan)
+                if reason is not None:
+                    self._end_stage(reason)
+                    continue
+                self._step_once(plan)
+        finally:
+            self._callback = None
+
+    # ------------------------------------------------------------------ stage logic
+    def _stage_end_reason(self, plan: StagePlan) -> str | None:
+        if self.stage_step >= plan.steps:
+            return "budget"
+        if (
+            self.config.wall_budget_s is not None
+            and self._train_wall_s >= self.config.wall_budget_s
+        ):
+            return "wall"
+        if plan.wall_s is not None and self.stage_timeline[-1]["wall_s"] >= plan.wall_s:
+            return "wall"
+        if self._plateau.fired(self.stage_step, plan.steps):
+            return "plateau"
+        return None
+
+    def _begin_stage(self) -> None:
+        i = self.stage_index
+        plan = self._plan[i]
+        prev_level = self._plan[i - 1].level if i > 0 else None
+        if prev_level is not None and prev_level != plan.level:
+            self.buffer.clear()
+        self._prepare_stage_counters(plan)
+        self._configure_stage(plan)
+        self._plateau.reset()
+        self.stage_step = 0
+        self._stage_started = True
+        self.stage_timeline.append(
+            {
+                "stage": i,
+                "kind": plan.kind,
+                "level": plan.level,
+                "start_step": self.global_step,
+                "end_step": None,
+                "wall_s": 0.0,
+                "lattice_updates": 0,
+                "end_reason": None,
+            }
+        )
+        self._emit(StageEvent(self.global_step, i, plan.kind, plan.level, "stage_start"))
+
+    def _prepare_stage_counters(self, plan: StagePlan) -> None:
+        """Warm-up thresholds (buffer sizes) of a starting stage."""
+        sac = self.config.sac
+        empty = self.buffer.size == 0
+        first = self.stage_index == 0
+        warmup = sac.learning_starts if first else min(sac.learning_starts, sac.batch_size)
+        self._update_after = max(1, warmup) if empty else 1
+        self._random_until = sac.learning_starts if (empty and first) else 0
+
+    def _end_stage(self, reason: str) -> None:
+        i = self.stage_index
+        plan = self._plan[i]
+        entry = self.stage_timeline[-1]
+        entry["end_step"] = self.global_step
+        entry["end_reason"] = reason
+        note = self._stage_end_note(plan)
+        shown = reason if note is None else f"{reason}; {note}"
+        self._emit(StageEvent(self.global_step, i, plan.kind, plan.level, "stage_end", shown))
+        if (
+            reason == "wall"
+            and self.config.wall_budget_s is not None
+            and self._train_wall_s >= self.config.wall_budget_s
+        ):
+            self.stage_index = len(self._plan)  # the total budget is spent: no further stage
+        else:
+            self.stage_index += 1
+        self.stage_step = 0
+        self._stage_started = False
+        if self.finished or self._plan[self.stage_index].level != plan.level:
+            self._obs = None  # the running episode is abandoned at a resolution change
+            self.close()
+        if self._ckpt_fn is not None:
+            self._ckpt_fn(self, "stage_end")
+
+    def _ensure_env(self, level: int) -> gym.Env:
+        if self._env is None or self._env_level != level:
+            self.close()
+            self._env = self.env_factories[level]()
+            check_same_spaces(self._env, self.layout, self.action_dim, level)
+            self._env_level = level
+        return self._env
+
+    def _step_once(self, plan: StagePlan) -> None:
+        t0 = time.perf_counter()
+        entry = self.stage_timeline[-1]
+        env = self._ensure_env(plan.level)
+        if self._obs is None:
+            obs, info = env.reset(seed=int(self.rng.integers(2**31 - 1)))
+            lat = int(info.get("lattice_updates", 0))
+            self.lattice_updates_total += lat
+            entry["lattice_updates"] += lat
+            self._obs = self.layout.flatten(obs)
+            self._ep_return, self._ep_len = 0.0, 0
+        if self.buffer.size < self._random_until:
+            action = self.rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
+        else:
+            action = self.learner.act(self._obs, deterministic=False).astype(np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(action)
+        next_flat = self.layout.flatten(next_obs)
+        reward = float(reward)
+        self.buffer.add(self._obs, action, reward, next_flat, bool(terminated))
+        self.global_step += 1
+        self.stage_step += 1
+        lat = int(info.get("lattice_updates", 0))
+        self.lattice_updates_total += lat
+        entry["lattice_updates"] += lat
+        metrics: dict[str, float] = {}
+        sac = self.config.sac
+        if self.buffer.size >= self._update_after and self.global_step % sac.train_freq == 0:
+            kwargs = self._update_kwargs(plan)
+            for _ in range(sac.gradient_steps):
+                metrics = self.learner.update(
+                    self.buffer.sample(sac.batch_size, sac.device), **kwargs
+                )
+            self._last_metrics = metrics
+        self._ep_return += reward
+        self._ep_len += 1
+        dt = time.perf_counter() - t0
+        self._train_wall_s += dt
+        entry["wall_s"] += dt
+        i = self.stage_index
+        self._emit(
+            StepEvent(
+                self.global_step,
+                i,
+                plan.kind,
+                plan.level,
+                reward,
+                bool(terminated),
+                bool(truncated),
+                info,
+                metrics,
+            )
+        )
+        if terminated or truncated:
+            self._emit(
+                EpisodeEvent(
+                    self.global_step,
+                    i,
+                    plan.kind,
+                    plan.level,
+                    self._ep_return,
+                    self._ep_len,
+                    bool(terminated),
+                )
+            )
+            self._plateau.add(self._ep_return)
+            self._obs = None
+        else:
+            self._obs = next_flat
+        if (
+            self._ckpt_fn is not None
+            and self._ckpt_every is not None
+            and self.global_step % self._ckpt_every == 0
+        ):
+            self._ckpt_fn(self, "periodic")
+
+    def _emit(self, event: Event) -> None:
+        if self._callback is not None and self._callback(event) is False:
+            self._stop = True
+
+    # ------------------------------------------------------------------ checkpoints
+    def _manifest(self) -> dict[str, Any]:
+        _, buffer_scalars = buffer_arrays(self.buffer.state_dict())
+        return {
+            "method": self.name,
+            "api_version": API_VERSION,
+            "config": self.config.to_dict(),
+            "init_kwargs": self._init_kwargs(),
+            "layout": {"proprio_dim": self.layout.proprio_dim, "task_dim": self.layout.task_dim},
+            "action_dim": self.action_dim,
+            "n_levels": len(self.env_factories),
+            "counters": {
+                "global_step": self.global_step,
+                "stage_index": self.stage_index,
+                "stage_step": self.stage_step,
+                "lattice_updates_total": self.lattice_updates_total,
+                "train_wall_s": self._train_wall_s,
+                "stage_started": self._stage_started,
+                "update_after": self._update_after,
+                "random_until": self._random_until,
+            },
+            "stage_plan": [asdict(p) for p in self._plan],
+            "stage_timeline": self.stage_timeline,
+            "plateau": self._plateau.state_dict(),
+            "rng": rng_state_to_json(self.rng),
+            "buffer": buffer_scalars,
+        }
+
+    def save(self, directory: str | Path) -> Path:
+        arrays, _ = buffer_arrays(self.buffer.state_dict())
+        tensors = {
+            "learner": self.learner.state_dict(),
+            "torch_rng": {"cpu": torch.get_rng_state()},
+        }
+        return write_checkpoint(directory, self._manifest(), tensors, {"buffer": arrays})
+
+    @classmethod
+    def load(cls, directory: str | Path, env_factories: Sequence[EnvFactory]) -> StagedSACTrainer:
+        manifest = read_manifest(directory)
+        if manifest.get("method") not in cls._method_names:
+            raise ValueError(
+                f"checkpoint holds method {manifest.get('method')!r},"
+                f" not one of {cls._method_names}"
+            )
+        if int(manifest.get("n_levels", -1)) != len(env_factories):
+            raise ValueError(
+                f"checkpoint was trained on {manifest.get('n_levels')} levels,"
+                f" got {len(env_factories)} env factories"
+            )
+        config = MethodConfig.from_dict(manifest["config"])
+        method = cls(env_factories, config, **manifest.get("init_kwargs", {}))
+        method._restore(directory, manifest)
+        return method
+
+    def _restore(self, directory: str | Path, manifest: dict[str, Any]) -> None:
+        layout = manifest["layout"]
+        if (layout["proprio_dim"], layout["task_dim"]) != (
+            self.layout.proprio_dim,
+            self.layout.task_dim,
+        ):
+            raise ValueError(
+                f"checkpoint observation layout {layout} differs from the envs' {self.layout}"
+            )
+        self.learner.load_state_dict(read_tensors(directory, "learner"))
+        torch.set_rng_state(read_tensors(directory, "torch_rng")["cpu"])
+        buf = dict(manifest["buffer"])
+        buf.update(read_arrays(directory, "buffer"))
+        self.buffer.load_state_dict(buf)
+        c = manifest["counters"]
+        self.global_step = int(c["global_step"])
+        self.stage_index = int(c["stage_index"])
+        self.stage_step = int(c["stage_step"])
+        self.lattice_updates_total = int(c["lattice_updates_total"])
+        self._train_wall_s = float(c["train_wall_s"])
+        self._stage_started = bool(c["stage_started"])
+        self._update_after = int(c["update_after"])
+        self._random_until = int(c["random_until"])
+        self.stage_timeline = list(manifest["stage_timeline"])
+        self._plateau.load_state_dict(manifest["plateau"])
+        self.rng = rng_from_json(manifest["rng"])
+        if self._stage_started and not self.finished:
+            self._configure_stage(self._plan[self.stage_index])
+        self._obs = None
+
+
+def with_walls(plan: list[StagePlan], config: MethodConfig) -> list[StagePlan]:
+    """``plan`` with each stage's wall budget ``stage_wall_fractions[i] * wall_budget_s`` (as
+    is when the config sets no per-stage fractions, or a wrong number of them)."""
+    if config.stage_wall_fractions is None or config.wall_budget_s is None:
+        return plan
+    if len(config.stage_wall_fractions) != len(plan):
+        return plan  # reported by StagedSACTrainer.__init__
+    return [
+        StagePlan(p.kind, p.level, p.steps, f * config.wall_budget_s)
+        for p, f in zip(plan, config.stage_wall_fractions, strict=True)
+    ]
+
+
+def check_spaces(env: gym.Env) -> tuple[ObsLayout, int]:
+    """The observation layout and the action size of ``env``; raises ValueError unless the
+    observation follows the windowed Dict convention and the action space is [-1, 1]^A."""
+    layout = ObsLayout.from_space(env.observation_space)
+    act = env.action_space
+    if not isinstance(act, spaces.Box) or len(act.shape) != 1:
+        raise ValueError(f"action space must be a 1-D Box, got {act!r}")
+    if not (np.allclose(act.low, -1.0) and np.allclose(act.high, 1.0)):
+        raise ValueError(
+            f"action space must be [-1, 1]^A (the learner's squashed range), got {act!r}"
+        )
+    return layout, int(act.shape[0])
+
+
+def check_same_spaces(env: gym.Env, layout: ObsLayout, action_dim: int, level: int) -> None:
+    """Raise ValueError unless ``env`` (of ladder level ``level``) has the given spaces."""
+    lay, a = check_spaces(env)
+    if lay != layout or a != action_dim:
+        raise ValueError(
+            f"env factory {level} gives observation layout {lay} and action dim {a}; "
+            f"level 0 gave {layout} and {action_dim} (every level must share the spaces)"
+        )
