@@ -17,7 +17,11 @@ import math
 from dataclasses import dataclass
 
 CS2 = 1.0 / 3.0
+"""Squared lattice speed of sound (``cs = 1/sqrt(3)``)."""
 MAX_MACH_LU = 0.3
+"""Largest lattice Mach number accepted anywhere (compressibility error of the BGK model)."""
+MAX_SPEED_LU = MAX_MACH_LU / math.sqrt(3.0)
+"""Largest lattice speed ``|u|`` accepted for a velocity (``MAX_MACH_LU * cs``)."""
 
 
 @dataclass(frozen=True)

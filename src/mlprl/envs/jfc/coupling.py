@@ -59,7 +59,7 @@ from mlprl.envs.jfc.geometry import body_geometry_lu, rasterise_body, rasterise_
 from mlprl.envs.jfc.ladders import LevelSpec
 from mlprl.envs.jfc.params import JetFlowParams
 from mlprl.errors import SimulationDiverged
-from mlprl.lbm.solver import MAX_SPEED_LU
+from mlprl.lbm.units import MAX_SPEED_LU
 
 FACES_2D = ("x0", "x1", "y0", "y1")
 
