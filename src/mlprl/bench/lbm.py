@@ -17,12 +17,12 @@ of one run come from the same machine at the same moment.
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import time
 
 import numpy as np
 
+from mlprl.experiments.machine import cpu_model
 from mlprl.lbm import LBM, get_lattice
 
 CASES = {
@@ -185,16 +185,7 @@ def measure_bandwidth_gbs(nbytes: int, repeats: int = 3) -> dict:
 
 
 def _machine() -> dict:
-    model = platform.processor() or "unknown"
     l3 = None
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
     try:
         import subprocess
 
@@ -206,7 +197,7 @@ def _machine() -> dict:
         pass
     import numba
 
-    return {"cpu_model": model, "threads": numba.get_num_threads(), "cpu_count": os.cpu_count(),
+    return {"cpu_model": cpu_model(), "threads": numba.get_num_threads(), "cpu_count": os.cpu_count(),
             "l3_cache": l3}
 
 

@@ -1,6 +1,6 @@
 """SAC gradient updates per second: mlprl's SAC against stable-baselines3's, same sizes, same run.
 
-Sizes are the jet task's (DESIGN.md section 1): observation 20, action 2, batch 256, two hidden
+Sizes are the jet task's (docs/method.md): observation 20, action 2, batch 256, two hidden
 layers of 256 ReLU units in actor and each of the two critics, learning rate 1e-3, automatic
 entropy tuning, a replay buffer pre-filled with 10 000 random transitions. One "update" is what
 each library does per gradient step: sample a batch from its buffer, temperature step, critic
@@ -13,7 +13,6 @@ each is the median over rounds.
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -21,6 +20,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from mlprl.experiments.machine import cpu_model
 
 OBS_DIM = 20
 ACTION_DIM = 2
@@ -126,17 +127,6 @@ def _rate(step: Callable[[int], None], seconds: float) -> tuple[float, float]:
             return n / elapsed, n / cpu
 
 
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return f"{platform.machine()} {platform.processor() or ''}".strip()
-
-
 def run_sac_bench(
     threads: int = 1, seconds: float = 5.0, rounds: int | None = None
 ) -> dict[str, Any]:
@@ -196,5 +186,5 @@ def run_sac_bench(
             f"buffer pre-filled with {PREFILL}"
         ),
         "torch": torch.__version__,
-        "machine": f"{_cpu_model()}, {os.cpu_count()} logical cores",
+        "machine": f"{cpu_model()}, {os.cpu_count()} logical cores",
     }

@@ -7,7 +7,8 @@ import platform
 from typing import Any
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; elsewhere the processor or machine name)."""
     try:
         with open("/proc/cpuinfo", encoding="utf-8") as fh:
             for line in fh:
@@ -22,7 +23,7 @@ def machine_info() -> dict[str, Any]:
     """Host name, CPU model, usable cores, OS, Python/torch/numba versions and GPU (if any)."""
     info: dict[str, Any] = {
         "host": platform.node(),
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
         "os": f"{platform.system()} {platform.release()}",
         "python": platform.python_version(),
