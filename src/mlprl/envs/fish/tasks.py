@@ -1,7 +1,7 @@
 """Target positions for the fish cruising task.
 
-FishGym's cruising task puts one target 2 m straight ahead of the start (DESIGN.md section 1,
-``fishgym_koi_no_fin.json`` ``cruising_task``). For evaluation we also use targets in eight
+FishGym's cruising task (W. Liu et al., ICRA 2022) puts one target 2 m straight ahead of the start
+(its ``fishgym_koi_no_fin.json``, ``cruising_task``). For evaluation we also use targets in eight
 directions at two distances; the fish always starts at the origin heading +x, so a direction is the
 target's bearing from the initial heading.
 """

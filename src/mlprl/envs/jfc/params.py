@@ -19,7 +19,7 @@ def _positive(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class JetFlowParams:
-    """Physical set-up of the jet-steered box (issue 4; DESIGN.md section 1)."""
+    """Physical set-up of the jet-steered box (issue 4; the 2D task of Wu et al., ICRA 2024)."""
 
     domain_x_m: float = 1.0
     """Domain extent along lattice axis 0 (x, horizontal; the jet blows along +x at angle 0)."""
