@@ -151,8 +151,8 @@ def test_first_update_gradients_equal_straightforward_formulation():
             )
 
 
-def _float64_learner(direct: bool) -> SAC:
-    sac = SAC(OBS, ACT, CFG)
+def _float64_learner(direct: bool, fast: bool = True, **kwargs) -> SAC:
+    sac = SAC(OBS, ACT, CFG, fast=fast, **kwargs)
     sac.direct_actor = direct
     for net in (sac.actor, sac.critic, sac.critic_target):
         net.double()  # in place: the optimisers keep the same parameter objects
@@ -196,6 +196,65 @@ def test_direct_update_equals_general_path_in_float64():
                     opt_a.state[p][key], opt_b.state[q][key], rtol=1e-9, atol=1e-14
                 )
     torch.testing.assert_close(direct.log_alpha, general.log_alpha, rtol=1e-10, atol=1e-12)
+
+
+def _assert_same_learners(ours: SAC, theirs: SAC) -> None:
+    assert torch.equal(ours.generator.get_state(), theirs.generator.get_state())
+    for a, b in (
+        (ours.actor, theirs.actor),
+        (ours.critic, theirs.critic),
+        (ours.critic_target, theirs.critic_target),
+    ):
+        for p, q in zip(a.parameters(), b.parameters(), strict=True):
+            torch.testing.assert_close(p, q, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(ours.log_alpha, theirs.log_alpha, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("direct", [True, False])
+def test_fast_update_equals_reference_update_in_float64(direct):
+    """The fast path (direct, or general with autograd through the actor) against the reference
+    update (autograd, torch.optim.Adam) from the same weights and noise: five updates in
+    float64, metrics and weights to 1e-10, generators left at the same state."""
+    fast, reference = _float64_learner(direct), _float64_learner(direct, fast=False)
+    for i in range(5):
+        b = _float64_batch(i)
+        ours, theirs = fast.update(b), reference.update(b)
+        assert ours.keys() == theirs.keys()
+        for key, value in theirs.items():
+            assert ours[key] == pytest.approx(value, rel=1e-10, abs=1e-12), (i, key)
+    _assert_same_learners(fast, reference)
+
+
+def test_fast_general_path_equals_reference_with_hook_extra_loss_and_frozen_part():
+    """What the progressive trainer uses (a critic-input hook, an extra actor loss, part of the
+    actor frozen, partial updates): fast and reference paths agree in float64."""
+
+    def hook(obs):
+        return torch.tanh(obs)
+
+    def extra(obs):
+        return 0.1 * obs.square().mean()
+
+    fast = _float64_learner(True, critic_obs_fn=hook)
+    reference = _float64_learner(True, fast=False, critic_obs_fn=hook)
+    for i in range(6):
+        b = _float64_batch(i)
+        kwargs = [
+            {"extra_actor_loss": extra},
+            {"actor_params": [fast.actor.mean_head.weight]},
+            {"train_critic": False},
+            {"train_actor": False},
+            {"train_alpha": False},
+            {},
+        ][i]
+        ref_kwargs = dict(kwargs)
+        if "actor_params" in kwargs:
+            ref_kwargs["actor_params"] = [reference.actor.mean_head.weight]
+        ours, theirs = fast.update(b, **kwargs), reference.update(b, **ref_kwargs)
+        assert ours.keys() == theirs.keys()
+        for key, value in theirs.items():
+            assert ours[key] == pytest.approx(value, rel=1e-10, abs=1e-12), (i, key)
+    _assert_same_learners(fast, reference)
 
 
 def test_direct_update_is_used_only_where_it_applies():

@@ -17,7 +17,7 @@ from mlprl.rl.networks import (
     squashed_gaussian_sample,
     tanh_log_det,
 )
-from mlprl.rl.sac import adam_step
+from mlprl.rl.sac_fast import adam_step
 
 
 @pytest.mark.parametrize("hidden", [(7,), (7, 6)])

@@ -5,13 +5,11 @@ API notes for code built on this class (stable: the constructor, ``update``, ``a
 
 - the actor may implement ``sample``/``deterministic`` (:class:`~mlprl.rl.networks.Actor`) or
   only ``gaussian_params(obs) -> (mean, log_std)`` (pre-squash); SAC then squashes it itself;
-- optimisers are ``torch.optim.Adam(fused=True)`` (one kernel per tensor; the same algorithm as
-  the loop and foreach Adams, floating-point rounding may differ in the last bit);
-- the temperature step uses the closed-form gradient ``dJ/dlog_alpha = -mean(log pi + H)``
-  (no autograd pass); the critic step and the critics' part of the actor loss are
-  differentiated by hand (:meth:`TwinQ.forward_saved`, ``param_grads``, ``input_grads``), and
-  autograd only takes the actor loss's gradient from the action, ``log pi`` (and ``c(s)`` and
-  the extra loss, where they carry one) through the actor.
+- two update paths compute the same update: the reference one (``SAC(fast=False)``,
+  :meth:`SAC._update_reference`: autograd and ``torch.optim.Adam``, shaped like CleanRL's and
+  SB3's SAC) is the definition; the fast one (``fast=True``, the default, :mod:`mlprl.rl.sac_fast`:
+  hand-written backwards, fused Adam stepped directly) is tested against it in float64. Both
+  serve every actor, the progressive trainer's multi-level policy included.
 
 One :meth:`SAC.update` on a batch ``(s, a, r, s', d)`` (``d`` = terminated) does, in order:
 
@@ -42,21 +40,6 @@ the ``actor_params`` argument of ``update``) builds a fresh Adam for the new set
 
 Termination: ``d`` is Gymnasium's ``terminated`` only; a truncated transition (time limit)
 bootstraps like any other (see :mod:`mlprl.rl.buffer`).
-
-Speed (docs/performance-sac.md): stacked twin critics with a hand-written backward, called
-directly (no autograd engine) in the critic step and the actor loss; no critic weight gradients
-in the actor loss, and its action gradient taken through each sample's minimising critic only
-(:meth:`~mlprl.rl.networks.TwinQ.min_action_grads`); the actor trunk, heads and squashed sample
-as single autograd nodes with hand-written backwards; fused Adam stepped through
-:func:`adam_step` (same kernels, without ``Optimizer.step``'s Python bookkeeping); foreach
-Polyak; closed-form temperature gradient; actor parameters outside ``actor_params`` enter the
-actor forward as constants (so frozen modules cost no backward); one host sync per update (the
-metrics). For the default actor with every part trained (no critic-input hook, no extra loss)
-the whole update runs without autograd (:meth:`SAC._update_direct`): the actor is evaluated
-once on ``cat(s, s')`` (steps 1 and 3 use the same actor, before step 4's Adam step) and
-differentiated by hand (:meth:`~mlprl.rl.networks.SquashedGaussianActor.param_grads`); the
-noise is drawn in the same order as in the general path, so both give the same values (tests
-compare them in float64).
 """
 
 from __future__ import annotations
@@ -70,6 +53,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from mlprl.rl import sac_fast
 from mlprl.rl.buffer import Batch
 from mlprl.rl.config import SACConfig
 from mlprl.rl.networks import (
@@ -82,132 +66,6 @@ from mlprl.rl.networks import (
 
 CriticObsFn = Callable[[torch.Tensor], torch.Tensor]
 ExtraActorLoss = Callable[[torch.Tensor], torch.Tensor]
-
-
-def _torch_minor(version: str) -> tuple[int, int]:
-    major, minor = version.split("+")[0].split(".")[:2]
-    return int(major), int(minor)
-
-
-_FAST_ADAM = _torch_minor(torch.__version__) >= (2, 13) and hasattr(torch, "_fused_adam_")
-"""The direct fused-Adam call below uses a private torch op whose signature is the one of torch
-2.13-2.14 (the versions tested); other versions use ``Optimizer.step()``."""
-
-
-def _step_block(
-    optimizer: torch.optim.Adam, params: list[torch.Tensor], steps: list[torch.Tensor]
-) -> torch.Tensor | None:
-    """One tensor whose elements are the step counts ``steps`` of ``params`` (a param group),
-    so that one ``add_`` advances them all (a foreach add on CPU scalars is a loop of
-    per-tensor adds, ~15 per SAC update).
-
-    On first use (or when the state was replaced, e.g. by ``load_state_dict``) the counts are
-    copied into one 1-D tensor and each ``state[p]["step"]`` becomes a 0-d view of it: the
-    same values, dtype and device, so ``step()``, ``state_dict`` and checkpoints see ordinary
-    step tensors. Returns None (caller adds per tensor) if the counts differ or are not 0-d."""
-    cache = optimizer.__dict__.setdefault("_mlprl_step_blocks", {})
-    key = tuple(id(p) for p in params)
-    entry = cache.get(key)
-    if entry is not None and all(a is b for a, b in zip(entry[1], steps, strict=True)):
-        return entry[0]
-    first = steps[0]
-    if any(t.ndim != 0 or t.dtype != first.dtype or t.device != first.device for t in steps):
-        return None
-    if len(steps) > 1 and not bool((torch.stack(steps) == first).all()):
-        return None
-    block = torch.full((len(steps),), float(first), dtype=first.dtype, device=first.device)
-    views = [block[i] for i in range(len(steps))]
-    for p, view in zip(params, views, strict=True):
-        optimizer.state[p]["step"] = view
-    steps[:] = views
-    cache[key] = (block, views)
-    return block
-
-
-def adam_step(*optimizers: torch.optim.Adam) -> None:
-    """``optimizer.step()`` of each given ``fused=True`` Adam, without its Python bookkeeping.
-
-    Calls the same kernels as ``torch.optim.Adam.step`` (an add on the step counts, then
-    ``torch._fused_adam_``) on the optimisers' own state tensors, so the result is bit for bit
-    that of ``step()`` and each optimiser's ``state_dict`` stays valid. The kernel treats every
-    tensor on its own, so the groups of several optimisers with the same hyper-parameters are
-    stepped in one call. ``step()`` itself is used for an optimiser whenever the fast path does
-    not apply: the first step (state not created yet), a parameter without gradient,
-    non-float32 or non-CPU tensors, or options other than plain Adam (amsgrad, maximize, weight
-    decay, tensor learning rates, step hooks).
-    """
-    merged: dict[tuple[float, float, float, float], list[list[torch.Tensor]]] = {}
-    for optimizer in optimizers:
-        calls = _fast_adam_calls(optimizer)
-        if calls is None:
-            optimizer.step()
-            continue
-        for group, params, grads, exp_avgs, exp_avg_sqs, steps in calls:
-            beta1, beta2 = group["betas"]
-            block = _step_block(optimizer, params, steps)
-            if block is None:
-                torch._foreach_add_(steps, 1)
-            else:
-                block.add_(1)
-            lists = merged.setdefault(
-                (group["lr"], beta1, beta2, group["eps"]), [[], [], [], [], []]
-            )
-            for acc, part in zip(lists, (params, grads, exp_avgs, exp_avg_sqs, steps), strict=True):
-                acc.extend(part)
-    for (lr, beta1, beta2, eps), (params, grads, exp_avgs, exp_avg_sqs, steps) in merged.items():
-        torch._fused_adam_(
-            params,
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            [],
-            steps,
-            amsgrad=False,
-            lr=lr,
-            beta1=beta1,
-            beta2=beta2,
-            weight_decay=0.0,
-            eps=eps,
-            maximize=False,
-            grad_scale=None,
-            found_inf=None,
-        )
-
-
-def _fast_adam_calls(optimizer: torch.optim.Adam) -> list[tuple[Any, ...]] | None:
-    """Per param group ``(group, params, grads, exp_avgs, exp_avg_sqs, steps)`` for
-    :func:`adam_step`'s direct kernel call, or None where ``step()`` must be used."""
-    if (
-        not _FAST_ADAM
-        or optimizer._optimizer_step_pre_hooks
-        or optimizer._optimizer_step_post_hooks
-    ):
-        return None
-    calls = []
-    for group in optimizer.param_groups:
-        if (
-            not group.get("fused")
-            or group["amsgrad"]
-            or group["maximize"]
-            or group["weight_decay"] != 0
-            or group["capturable"]
-            or group["differentiable"]
-            or isinstance(group["lr"], torch.Tensor)
-        ):
-            return None
-        params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
-        for p in group["params"]:
-            state = optimizer.state.get(p)
-            grad = p.grad
-            if grad is None or not state or p.dtype != torch.float32 or p.device.type != "cpu":
-                return None
-            params.append(p)
-            grads.append(grad)
-            exp_avgs.append(state["exp_avg"])
-            exp_avg_sqs.append(state["exp_avg_sq"])
-            steps.append(state["step"])
-        calls.append((group, params, grads, exp_avgs, exp_avg_sqs, steps))
-    return calls
 
 
 class SAC:
@@ -223,6 +81,8 @@ class SAC:
         critic_obs_fn: the hook ``c``, mapping a batch of observations (B, obs_dim) to critic
             inputs (B, critic_obs_dim); identity if None.
         actor_params: the actor parameters the actor optimiser trains (default: all).
+        fast: take the fast path of :mod:`mlprl.rl.sac_fast` (fused Adam, hand-written
+            backwards; the default) instead of the reference update (autograd, plain Adam).
 
     Attributes:
         actor, critic, critic_target: the networks (``critic_target`` never takes gradients).
@@ -242,12 +102,14 @@ class SAC:
         critic_obs_dim: int | None = None,
         critic_obs_fn: CriticObsFn | None = None,
         actor_params: Iterable[nn.Parameter] | None = None,
+        fast: bool = True,
     ) -> None:
         if obs_dim < 1:
             raise ValueError(f"obs_dim must be >= 1, got {obs_dim}")
         if action_dim < 1:
             raise ValueError(f"action_dim must be >= 1, got {action_dim}")
         self.config = config if config is not None else SACConfig()
+        self.fast = bool(fast)
         cfg = self.config
         self.obs_dim = int(obs_dim)
         self.action_dim = int(action_dim)
@@ -310,7 +172,9 @@ class SAC:
 
     # ------------------------------------------------------------------ parameters and optimisers
     def _adam(self, params: Sequence[torch.Tensor]) -> torch.optim.Adam:
-        return torch.optim.Adam(params, lr=self.config.learning_rate, fused=True)
+        if self.fast:
+            return torch.optim.Adam(params, lr=self.config.learning_rate, fused=True)
+        return torch.optim.Adam(params, lr=self.config.learning_rate)
 
     @property
     def alpha(self) -> float:
@@ -449,6 +313,10 @@ class SAC:
         if actor_params is not None and not self._same_actor_params(actor_params):
             self.set_actor_params(actor_params)
         train_alpha = train_alpha and self.config.autotune_alpha
+        if not self.fast:
+            return self._update_reference(
+                batch, train_actor, train_critic, train_alpha, extra_actor_loss
+            )
         if (
             train_actor
             and train_critic
@@ -458,161 +326,84 @@ class SAC:
             and type(self.actor) is SquashedGaussianActor
             and not self._frozen_actor
         ):
-            return self._update_direct(batch, train_alpha)
+            return sac_fast.update_direct(self, batch, train_alpha)
+        return sac_fast.update(
+            self, batch, train_actor, train_critic, train_alpha, extra_actor_loss
+        )
+
+    def _update_reference(
+        self,
+        batch: Batch,
+        train_actor: bool,
+        train_critic: bool,
+        train_alpha: bool,
+        extra_actor_loss: ExtraActorLoss | None,
+    ) -> dict[str, float]:
+        """The update as the module docstring writes it, with autograd and ``Optimizer.step``
+        (the definition the fast path :mod:`mlprl.rl.sac_fast` is tested against)."""
         cfg = self.config
         metrics: dict[str, torch.Tensor] = {}
-        log_alpha = self.log_alpha.detach().clone()  # the value before this update's step
-        alpha = log_alpha.exp()
+        alpha = self.log_alpha.detach().exp()  # the value before this update's step
         metrics["charts/alpha"] = alpha
 
-        need_pi = train_actor or train_alpha
-        if need_pi:
-            with torch.set_grad_enabled(train_actor), self._frozen_actor_params_constant():
+        # 1. a~ ~ pi(.|s), reparameterised (gradient only where the actor trains)
+        if train_actor or train_alpha:
+            with torch.set_grad_enabled(train_actor):
                 pi_action, log_pi = self._sample(batch.obs, self.generator)
             metrics["values/log_pi"] = log_pi.detach().mean()
 
+        # 2. temperature: J(alpha) = -mean(log_alpha (log pi + H))
         if train_alpha:
-            # J(alpha) = -mean(log_alpha (log pi + H)): its gradient is -mean(log pi + H).
-            shifted = log_pi.detach().mean() + self.target_entropy
-            self.log_alpha.grad = -shifted
-            adam_step(self.alpha_optimizer)
-            alpha_loss = -log_alpha * shifted
+            alpha_loss = -(self.log_alpha * (log_pi.detach() + self.target_entropy)).mean()
+            self.alpha_optimizer.zero_grad()
+            alpha_loss.backward()
+            self.alpha_optimizer.step()
             metrics["losses/alpha"] = alpha_loss.detach()
 
+        # 3. critics: J(Q) = 0.5 sum_j mean((Q_j(c(s), a) - y)^2), y the soft Bellman target
         if train_critic:
             target = self.td_target(batch, alpha)
             with torch.no_grad():
-                # Nothing upstream of the critics needs this loss's gradient (c(s) is taken
-                # without gradient), so the critic step is computed directly, without the
-                # autograd engine: dJ/dQ_j = (Q_j - y) / B, then the stacked backward.
                 critic_obs = self._critic_obs(batch.obs)
-                q, saved = self.critic.forward_saved(critic_obs, batch.actions)
-                td_error = q - target.unsqueeze(0)
-                critic_loss = 0.5 * td_error.square().mean(1).sum()
-                grads = self.critic.param_grads(saved, td_error / td_error.shape[1])
-                del saved
-            for param, grad in zip(self._critic_params, grads, strict=True):
-                param.grad = grad
-            adam_step(self.critic_optimizer)
+            q = self.critic(critic_obs, batch.actions)
+            critic_loss = 0.5 * (q - target.unsqueeze(0)).square().mean(1).sum()
+            self.critic_optimizer.zero_grad()
+            critic_loss.backward(inputs=self._critic_params)
+            self.critic_optimizer.step()
             metrics["losses/critic"] = critic_loss.detach()
             metrics["values/q"] = q.detach().mean()
 
+        # 4. actor: J(pi) = mean(alpha log pi - min_j Q_j(c(s), a~)) + extra, through the
+        #    critics as they are after step 3; only the trained actor parameters get gradients
         if train_actor:
-            with self._frozen_actor_params_constant():
-                critic_obs = self._critic_obs(batch.obs)
-                extra = None
-                if extra_actor_loss is not None:
-                    extra = extra_actor_loss(batch.obs)
-                    if extra.ndim != 0:
-                        raise ValueError(
-                            f"extra_actor_loss must return a scalar, got shape {tuple(extra.shape)}"
-                        )
-            # J(pi) = mean(alpha log pi - min_j Q_j(c(s), a~)) + extra. The critics' part is
-            # differentiated by hand (their weights are constants here): dJ/dQ_j = -1/B where
-            # critic j is the minimum, back through the stacked critic to a~ (and to c(s) if
-            # it carries a gradient); dJ/dlog pi = alpha / B. autograd then takes these
-            # gradients through the actor (and the hook and the extra loss) in one pass.
-            with torch.no_grad():
-                q_pi, saved = self.critic.forward_saved(critic_obs, pi_action)
-                q_min, argmin = q_pi.min(0)
-                n = q_min.shape[0]
-                actor_loss = (alpha * log_pi - q_min).mean()
-                if critic_obs.requires_grad:
-                    grad_q = torch.zeros_like(q_pi).scatter_(0, argmin.unsqueeze(0), -1.0 / n)
-                    grad_obs, grad_action = self.critic.input_grads(saved, grad_q, obs=True)
-                else:  # each sample through its minimising critic only
-                    grad_obs = None
-                    grad_action = self.critic.min_action_grads(saved, argmin, -1.0 / n)
-                del saved
-            pairs = [(pi_action, grad_action), (log_pi, (alpha / n).expand_as(log_pi))]
-            if grad_obs is not None:
-                pairs.append((critic_obs, grad_obs))
-            if extra is not None:
+            q_pi = self.critic(self._critic_obs(batch.obs), pi_action, param_grads=False)
+            actor_loss = (alpha * log_pi - q_pi.min(0).values).mean()
+            if extra_actor_loss is not None:
+                extra = extra_actor_loss(batch.obs)
+                if extra.ndim != 0:
+                    raise ValueError(
+                        f"extra_actor_loss must return a scalar, got shape {tuple(extra.shape)}"
+                    )
                 metrics["losses/actor_extra"] = extra.detach()
-                actor_loss = actor_loss + extra.detach()
-                pairs.append((extra, torch.ones_like(extra)))
-            pairs = [(t, g) for t, g in pairs if t.requires_grad]
-            if not pairs:
+                actor_loss = actor_loss + extra
+            if not actor_loss.requires_grad:
                 raise RuntimeError(
                     "the actor loss does not depend on any trained actor parameter "
                     "(nothing in it requires grad)"
                 )
-            for param in self._actor_params:
+            for param in self._all_actor_params:
                 param.grad = None
-            torch.autograd.backward(
-                [t for t, _ in pairs], [g for _, g in pairs], inputs=self._actor_params
-            )
-            adam_step(self.actor_optimizer)
-            metrics["losses/actor"] = actor_loss
+            actor_loss.backward(inputs=self._actor_params)
+            self.actor_optimizer.step()
+            metrics["losses/actor"] = actor_loss.detach()
 
+        # 5. target critics: Q' <- Q' + tau (Q - Q')
         if train_critic:
             with torch.no_grad():
-                torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
-
-        return self._finish_update(metrics)
-
-    def _update_direct(self, batch: Batch, train_alpha: bool) -> dict[str, float]:
-        """:meth:`update` of the default actor with every part trained, without autograd.
-
-        The same steps and values as the general path (tests compare them): the actor is
-        evaluated once on ``cat(s, s')`` (it is the same actor for the actor loss and the
-        target, both taken before the actor step), with the noise drawn as the general path
-        draws it (``s`` rows first, then ``s'`` rows, from the learner's generator), and its
-        gradient is taken by :meth:`SquashedGaussianActor.param_grads` on the ``s`` rows.
-        """
-        cfg = self.config
-        actor = self.actor
-        metrics: dict[str, torch.Tensor] = {}
-        log_alpha = self.log_alpha.detach().clone()
-        alpha = log_alpha.exp()
-        metrics["charts/alpha"] = alpha
-        obs, next_obs = batch.obs, batch.next_obs
-        n = obs.shape[0]
-        eps = torch.empty((2 * n, self.action_dim), dtype=obs.dtype, device=obs.device)
-        eps[:n].normal_(generator=self.generator)
-        eps[n:].normal_(generator=self.generator)
-        with torch.no_grad():
-            both = torch.cat((obs, next_obs))
-            actions, log_probs, actor_saved = actor.sample_saved(both, eps)
-            pi_action, next_action = actions[:n], actions[n:]
-            log_pi, next_log_pi = log_probs[:n], log_probs[n:]
-            metrics["values/log_pi"] = log_pi.mean()
-
-            if train_alpha:  # its Adam step is taken with the actor's (one kernel call)
-                shifted = metrics["values/log_pi"] + self.target_entropy
-                self.log_alpha.grad = -shifted
-                metrics["losses/alpha"] = -log_alpha * shifted
-
-            # critics: y = r + gamma (1 - d) (min_j Q'_j(s', a') - alpha log pi(a'|s'))
-            next_q = self.critic_target(next_obs, next_action).min(0).values
-            soft_v = next_q - alpha * next_log_pi
-            target = batch.rewards + torch.where(batch.terminated > 0.5, 0.0, cfg.gamma * soft_v)
-            q, saved = self.critic.forward_saved(obs, batch.actions)
-            td_error = q - target.unsqueeze(0)
-            metrics["losses/critic"] = 0.5 * td_error.square().mean(1).sum()
-            metrics["values/q"] = q.mean()
-            grads = self.critic.param_grads(saved, td_error / td_error.shape[1])
-            del saved
-            for param, grad in zip(self._critic_params, grads, strict=True):
-                param.grad = grad
-            adam_step(self.critic_optimizer)
-
-            # actor: J = mean(alpha log pi - min_j Q_j(s, a~)) through the updated critics
-            q_pi, saved = self.critic.forward_saved(obs, pi_action)
-            q_min, argmin = q_pi.min(0)
-            metrics["losses/actor"] = (alpha * log_pi - q_min).mean()
-            grad_action = self.critic.min_action_grads(saved, argmin, -1.0 / n)
-            del saved
-            grads = actor.param_grads(actor_saved, grad_action, alpha / n, rows=n)
-            del actor_saved
-            for param, grad in zip(self._all_actor_params, grads, strict=True):
-                param.grad = grad
-            if train_alpha:
-                adam_step(self.actor_optimizer, self.alpha_optimizer)
-            else:
-                adam_step(self.actor_optimizer)
-
-            torch._foreach_lerp_(self._target_params, self._critic_params, cfg.tau)
+                for target_param, param in zip(
+                    self._target_params, self._critic_params, strict=True
+                ):
+                    target_param.lerp_(param, cfg.tau)
 
         return self._finish_update(metrics)
 
