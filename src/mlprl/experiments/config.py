@@ -1,8 +1,11 @@
 """Typed experiment configs: one YAML file per run, validated by pydantic in one place.
 
 A config has sections (``env``, ``sac``, ``schedule``, ``filter``, ``progressive``, ``pid``,
-``train``, ``eval``, ``devices``) and two top-level fields (``method``, ``seed``). Every field has
-a default and a docstring (shown by :func:`config_reference` and in ``docs/experiments.md``).
+``train``, ``eval``, ``devices``) and two top-level fields (``method``, ``seed``). These models are
+the schema: every field's type, default, range and description is declared here once (the ``sac``
+section is :class:`mlprl.rl.config.SACHyperParameters`, the schema the learner's ``SACConfig`` is
+generated from), and :func:`config_reference` renders them as the table in
+``docs/experiments.md`` (kept current by :mod:`mlprl.experiments.configdoc`).
 
 Loading is strict: an unknown key, a value of the wrong type (``"5"`` for an integer, ``true`` for
 a number) or a value out of range raises :class:`ConfigError` whose message names the field by its
@@ -20,25 +23,26 @@ instead. Wall budgets count training time only (evaluation and checkpoint time e
 
 from __future__ import annotations
 
+import json
 import math
 import re
+import types
+import typing
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
+from pydantic.fields import FieldInfo
+
+from mlprl.rl.config import ConfigSection, SACHyperParameters
 
 METHODS = ("progressive", "sac", "sac-mr", "pid")
 
 
 class ConfigError(ValueError):
     """A config file or override is invalid; the message names the field and what is allowed."""
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(
-        extra="forbid", strict=True, use_attribute_docstrings=True, validate_assignment=True
-    )
 
 
 def _check_increasing_levels(levels: list[int] | None) -> list[int] | None:
@@ -52,7 +56,7 @@ def _check_increasing_levels(levels: list[int] | None) -> list[int] | None:
     return levels
 
 
-class TaskSpec(_Section):
+class TaskSpec(ConfigSection):
     """One evaluation task of a generic environment (``env.tasks``)."""
 
     options: dict[str, Any] = Field(default_factory=dict)
@@ -65,7 +69,7 @@ GENERIC_LADDER = "custom"
 """Ladder name of a generic environment whose config names none (``env.level_kwargs`` route)."""
 
 
-class EnvSettings(_Section):
+class EnvSettings(ConfigSection):
     """Which environment ladder to train on."""
 
     id: str = "mlprl/JetFlowControl-v0"
@@ -138,42 +142,6 @@ GENERIC_SUITE = "tasks"
 """Suite name of a generic environment's ``env.tasks``."""
 
 
-class SACSettings(_Section):
-    """Soft actor-critic hyper-parameters shared by every learning method."""
-
-    batch_size: int = Field(256, ge=1, le=65_536)
-    """Minibatch size of each gradient update (paper Table I: 256)."""
-    learning_rate: float = Field(1e-3, gt=0.0, le=1.0)
-    """Adam learning rate of actor, critic and entropy coefficient (paper Table I: 1e-3)."""
-    hidden_sizes: list[int] = Field(default_factory=lambda: [256, 256])
-    """Hidden layer widths of actor and critic MLPs."""
-    gamma: float = Field(0.99, ge=0.0, le=1.0)
-    """Discount factor of returns."""
-    tau: float = Field(0.005, gt=0.0, le=1.0)
-    """Polyak coefficient of the target critic update."""
-    buffer_size: int = Field(100_000, ge=1, le=100_000_000)
-    """Replay buffer capacity in transitions."""
-    learning_starts: int = Field(500, ge=0, le=10_000_000)
-    """Control steps of random actions collected before the first update of each stage that starts with an empty buffer."""
-    train_freq: int = Field(1, ge=1, le=10_000)
-    """Control steps between two rounds of gradient updates."""
-    gradient_steps: int = Field(1, ge=1, le=10_000)
-    """Gradient updates per round."""
-    init_alpha: float = Field(1.0, gt=0.0, le=100.0)
-    """Initial entropy coefficient alpha."""
-    autotune_alpha: bool = True
-    """Tune alpha automatically towards ``target_entropy``; ``false`` keeps it at ``init_alpha``."""
-    target_entropy: float | None = Field(None, ge=-1000.0, le=1000.0)
-    """Entropy target of the alpha tuning; ``null`` = -dim(A)."""
-
-    @field_validator("hidden_sizes")
-    @classmethod
-    def _check_hidden(cls, hidden: list[int]) -> list[int]:
-        if not hidden or any(h < 1 or h > 65_536 for h in hidden):
-            raise ValueError(f"must be a non-empty list of widths in [1, 65536], got {hidden}")
-        return hidden
-
-
 def _check_seconds(seconds: list[float] | None) -> list[float] | None:
     if seconds is not None and (
         not seconds or any(not math.isfinite(s) or s <= 0 or s > 1e8 for s in seconds)
@@ -182,7 +150,7 @@ def _check_seconds(seconds: list[float] | None) -> list[float] | None:
     return seconds
 
 
-class ScheduleSettings(_Section):
+class ScheduleSettings(ConfigSection):
     """How long each stage trains: control-step budgets and optional wall-clock budgets."""
 
     level_steps: list[int] = Field(default_factory=lambda: [3000, 3000])
@@ -225,7 +193,7 @@ class ScheduleSettings(_Section):
         return self
 
 
-class FilterSettings(_Section):
+class FilterSettings(ConfigSection):
     """Progressive only: the undercomplete auto-encoder state filters and their loss J_F."""
 
     bottleneck_dim: int = Field(8, ge=1, le=4096)
@@ -247,7 +215,7 @@ class FilterSettings(_Section):
         return hidden
 
 
-class PlateauSettings(_Section):
+class PlateauSettings(ConfigSection):
     """Optional early end of a stage when its episode returns stop improving (see docs/method.md)."""
 
     enabled: bool = False
@@ -262,7 +230,7 @@ class PlateauSettings(_Section):
     """Share of the stage's step budget always trained before the rule may fire."""
 
 
-class ProgressiveSettings(_Section):
+class ProgressiveSettings(ConfigSection):
     """Progressive only: residual modules, critic input and the plateau rule."""
 
     residual_init_log_std: float = Field(-5.0, ge=-20.0, le=2.0)
@@ -279,7 +247,7 @@ class ProgressiveSettings(_Section):
     """Plateau early stop of each stage (all learning methods)."""
 
 
-class PIDSettings(_Section):
+class PIDSettings(ConfigSection):
     """The PID baseline's automatic gain search."""
 
     tuning_goals_deg: list[float] = Field(default_factory=lambda: [-30.0, 15.0, 45.0])
@@ -308,7 +276,7 @@ class PIDSettings(_Section):
         return gains
 
 
-class TrainSettings(_Section):
+class TrainSettings(ConfigSection):
     """Checkpointing, periodic evaluation and logging during training."""
 
     checkpoint_every_steps: int = Field(1000, ge=1, le=100_000_000)
@@ -334,7 +302,7 @@ class TrainSettings(_Section):
         return tasks
 
 
-class EvalSettings(_Section):
+class EvalSettings(ConfigSection):
     """The task-suite evaluation (Table II) and its metrics."""
 
     suite: str = "jfc21"
@@ -349,7 +317,7 @@ class EvalSettings(_Section):
     """Seed of the evaluation episodes' resets (task i uses seed + i)."""
 
 
-class DeviceSettings(_Section):
+class DeviceSettings(ConfigSection):
     """Where the simulation and the learner run, and how many threads each gets."""
 
     sim_device: Literal["cpu", "cuda"] = "cpu"
@@ -362,7 +330,7 @@ class DeviceSettings(_Section):
     """CPU threads of torch (``torch.set_num_threads``)."""
 
 
-class ExperimentConfig(_Section):
+class ExperimentConfig(ConfigSection):
     """One training run: method, environment ladder, budgets, evaluation, devices."""
 
     method: Literal["progressive", "sac", "sac-mr", "pid"] = "progressive"
@@ -371,7 +339,7 @@ class ExperimentConfig(_Section):
     """Seed of every random number generator of the run."""
     env: EnvSettings = Field(default_factory=EnvSettings)
     """Environment ladder."""
-    sac: SACSettings = Field(default_factory=SACSettings)
+    sac: SACHyperParameters = Field(default_factory=SACHyperParameters)
     """SAC hyper-parameters."""
     schedule: ScheduleSettings = Field(default_factory=ScheduleSettings)
     """Stage budgets."""
@@ -569,23 +537,79 @@ def dump_config(config: ExperimentConfig) -> str:
     return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
 
 
-def config_reference() -> str:
-    """Markdown table of every config field: dotted key, type, default, description."""
-    rows = ["| key | type | default | description |", "|---|---|---|---|"]
+def _type_name(annotation: Any) -> str:
+    """``int``, ``list[int] | None``, ``Literal['finest', 'coarsest'] | int`` (no module paths)."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if annotation is type(None):
+        return "None"
+    if annotation is Ellipsis:
+        return "..."
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in args)
+    if origin is Literal:
+        return f"Literal[{', '.join(repr(a) for a in args)}]"
+    if origin is not None:
+        return f"{getattr(origin, '__name__', origin)}[{', '.join(_type_name(a) for a in args)}]"
+    return getattr(annotation, "__name__", str(annotation))
 
-    def walk(model: type[BaseModel], prefix: str) -> None:
-        for name, field in model.model_fields.items():
+
+def _number(value: float) -> str:
+    """``65536``, ``0.005``, ``1e8`` (exact: the bound as validated)."""
+    if isinstance(value, float) and float(f"{value:g}") == value:
+        return f"{value:g}".replace("e+0", "e").replace("e+", "e")
+    return str(value)
+
+
+def _range(field: FieldInfo) -> str:
+    """The numeric bounds of a field as an interval: ``[1, 65536]``, ``(0, 1]``, ``>= 0``."""
+    low = high = None
+    for meta in field.metadata:
+        for attr, bracket in (("ge", "["), ("gt", "(")):
+            if getattr(meta, attr, None) is not None:
+                low = (bracket, _number(getattr(meta, attr)))
+        for attr, bracket in (("le", "]"), ("lt", ")")):
+            if getattr(meta, attr, None) is not None:
+                high = (bracket, _number(getattr(meta, attr)))
+    if low and high:
+        return f"{low[0]}{low[1]}, {high[1]}{high[0]}"
+    if low:
+        return f"{'>=' if low[0] == '[' else '>'} {low[1]}"
+    if high:
+        return f"{'<=' if high[0] == ']' else '<'} {high[1]}"
+    return ""
+
+
+def _yaml_value(value: Any) -> str:
+    """A default as it is written in a YAML config (``null``, ``true``, ``[256, 256]``)."""
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def config_reference(
+    model: type[BaseModel] = ExperimentConfig, prefix: str = "", exclude: Collection[str] = ()
+) -> str:
+    """Markdown table of every field of ``model`` (default: a run config), sections flattened:
+    dotted key (after ``prefix``), type, default (as written in YAML), allowed range and
+    description. ``exclude`` names top-level fields to leave out."""
+    rows = ["| key | type | default | range | description |", "|---|---|---|---|---|"]
+
+    def walk(section: type[BaseModel], path: str) -> None:
+        for name, field in section.model_fields.items():
+            if section is model and name in exclude:
+                continue
             ann = field.annotation
             if isinstance(ann, type) and issubclass(ann, BaseModel):
-                walk(ann, f"{prefix}{name}.")
+                walk(ann, f"{path}{name}.")
                 continue
-            default = field.get_default(call_default_factory=True)
-            type_name = str(ann).replace("typing.", "") if getattr(ann, "__args__", None) else (
-                getattr(ann, "__name__", None) or str(ann)
+            default = _yaml_value(field.get_default(call_default_factory=True))
+            rng = _range(field)
+            rows.append(
+                f"| `{path}{name}` | `{_cell(_type_name(ann))}` | `{_cell(default)}` | "
+                f"{f'`{rng}`' if rng else ''} | {_cell(field.description or '')} |"
             )
-            desc = (field.description or "").replace("|", "\\|").replace("\n", " ")
-            type_name = type_name.replace("mlprl.experiments.config.", "").replace("|", "\\|")
-            rows.append(f"| `{prefix}{name}` | `{type_name}` | `{default!r}` | {desc} |")
 
-    walk(ExperimentConfig, "")
+    walk(model, prefix)
     return "\n".join(rows)

@@ -20,35 +20,12 @@ def _base_config(cfg: ExperimentConfig, n_levels: int):
     from mlprl.rl.api import FilterConfig, MethodConfig, PIDConfig, PlateauConfig
     from mlprl.rl.config import SACConfig
 
-    s = cfg.sac
-    sac = SACConfig(
-        batch_size=s.batch_size,
-        learning_rate=s.learning_rate,
-        hidden_sizes=tuple(s.hidden_sizes),
-        tau=s.tau,
-        gamma=s.gamma,
-        learning_starts=s.learning_starts,
-        train_freq=s.train_freq,
-        gradient_steps=s.gradient_steps,
-        buffer_size=s.buffer_size,
-        target_entropy=s.target_entropy,
-        init_alpha=s.init_alpha,
-        autotune_alpha=s.autotune_alpha,
-        device=cfg.devices.learner_device,
-        seed=cfg.seed,
-    )
-    f = cfg.filter
-    filt = FilterConfig(
-        bottleneck_dim=f.bottleneck_dim,
-        hidden_sizes=tuple(f.hidden_sizes),
-        level_gamma=f.level_gamma,
-        loss_weight=f.loss_weight,
-        critic_input_grad=f.critic_input_grad,
-    )
+    # The run config's sac section is the learner's schema (mlprl.rl.config.SACHyperParameters);
+    # the learner-only device and seed come from the devices section and the run's seed.
+    sac = SACConfig(**cfg.sac.model_dump(), device=cfg.devices.learner_device, seed=cfg.seed)
+    filt = FilterConfig(**cfg.filter.model_dump())
     p = cfg.progressive.plateau
-    plateau = (
-        PlateauConfig(p.window, p.patience, p.min_delta, p.min_fraction) if p.enabled else None
-    )
+    plateau = PlateauConfig(**p.model_dump(exclude={"enabled"})) if p.enabled else None
     try:
         tuning_level = resolve_level(cfg.pid.tuning_level, n_levels, "pid.tuning_level")
     except ValueError as exc:
@@ -73,11 +50,7 @@ def _base_config(cfg: ExperimentConfig, n_levels: int):
         sac_steps=cfg.schedule.sac_steps,
         wall_budget_s=cfg.schedule.wall_budget_s,
         filter=filt,
-        residual_init_log_std=cfg.progressive.residual_init_log_std,
-        residual_critic_warmup=cfg.progressive.residual_critic_warmup,
-        residual_learning_rate=cfg.progressive.residual_learning_rate,
-        stage_gate_episodes=cfg.progressive.stage_gate_episodes,
-        critic_input=cfg.progressive.critic_input,
+        **cfg.progressive.model_dump(exclude={"plateau"}),
         plateau=plateau,
         pid=pid,
         seed=cfg.seed,
