@@ -8,7 +8,9 @@ demo:
   report_s: 8
   min_train_s: 3
   periodic_evals: 3
-  level_choices: [[0, 2], [0, 1]]
+  fallbacks:
+    - name: toy levels 0 -> 1
+      set: ["env.levels=[0,1]"]
 experiment:
   env:
     id: mlprl/ToyAttitude-v0

@@ -11,9 +11,24 @@ demo:
   filter_share: 0.08     # progressive: filter stage at 256x512 (the rest: residual stage)
   periodic_evals: 5
   snapshot_task: "25"
-  # If 64x128 -> 256x512 does not fit the minutes on this machine (a slow simulation),
-  # fall back to 64x128 -> 128x256; the report says which ladder ran and why.
-  level_choices: [[0, 2], [0, 1]]
+  min_train_s: 60        # smallest training budget per learning method worth a report
+  # Cheaper variants, tried in order when the one above does not fit `minutes` on this machine
+  # (a slow CPU); each `set` applies to the experiment below. If not even the last fits, the
+  # demo runs the last anyway and says by how many minutes it exceeds its target and why.
+  fallbacks:
+    - name: cpu ladder 64x128 -> 128x256
+      set: ["env.levels=[0,1]"]
+    - name: cpu ladder 64x128 -> 128x256, 11 evaluation tasks
+      set: ["env.levels=[0,1]", "eval.suite=jfc11", "train.eval_tasks=[1,5,9]"]
+    - name: tiny ladder 32x64 -> 64x128
+      set: ["env.ladder=tiny", "env.levels=[0,1]"]
+    - name: tiny ladder, 11 evaluation tasks, 128-unit networks
+      set: ["env.ladder=tiny", "env.levels=[0,1]", "eval.suite=jfc11",
+            "train.eval_tasks=[1,5,9]", "sac.hidden_sizes=[128,128]", "sac.batch_size=128"]
+    - name: tiny ladder, 11 evaluation tasks, 64-unit networks, 60-step episodes
+      set: ["env.ladder=tiny", "env.levels=[0,1]", "eval.suite=jfc11",
+            "train.eval_tasks=[1,5,9]", "sac.hidden_sizes=[64,64]", "sac.batch_size=64",
+            "env.max_episode_steps=60", "pid.search_evaluations=6", "demo.periodic_evals=3"]
 experiment:
   env:
     id: mlprl/JetFlowControl-v0

@@ -23,6 +23,7 @@ machine load. The report states the plan, the measured costs and the concurrency
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import statistics
@@ -45,6 +46,17 @@ from mlprl.experiments.config import (
 )
 from mlprl.experiments.envs import make_env, plan_ladder, task_suite
 from mlprl.experiments.runfolder import atomic_write_json, atomic_write_text
+
+
+class Fallback(BaseModel):
+    """One cheaper variant of the demo (an entry of ``demo.fallbacks``)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, use_attribute_docstrings=True)
+
+    name: str = Field(min_length=1)
+    """Short label for the report (e.g. ``tiny ladder 32x64 -> 64x128``)."""
+    set: list[str] = Field(default_factory=list)
+    """``key=value`` overrides as for ``--set``: experiment keys, or ``demo.*`` planner keys."""
 
 
 class DemoSettings(BaseModel):
@@ -76,9 +88,15 @@ class DemoSettings(BaseModel):
     """Control steps timed per level to measure the simulation cost (after one warm-up step)."""
     snapshot_task: str = "25"
     """Task of the Fig. 1 snapshot (as ``mlprl render --task``)."""
-    level_choices: list[list[int]] | None = None
-    """Ladder-level sets to try in order (e.g. ``[[0, 2], [0, 1]]``): the first whose plan fits
-    ``minutes`` on this machine is used; ``null`` = only ``experiment.env.levels``."""
+    fallbacks: list[Fallback] = Field(default_factory=list)
+    """Cheaper variants tried in order when the experiment as configured does not fit ``minutes``
+    on this machine (each one's ``set`` is applied to the demo file's experiment, not to the
+    previous variant); the first that fits runs, and the report says which and why the others
+    did not."""
+    overrun: Literal["run", "error"] = "run"
+    """When not even the last variant fits: ``run`` it anyway with ``min_train_s`` of training per
+    method and say by how many minutes the demo exceeds ``minutes`` and why; ``error`` stops with
+    the minutes it would need."""
 
 
 PACKAGED_DEMO = "defaults/demo.yaml"
@@ -110,8 +128,7 @@ def default_demo_text() -> tuple[str, str]:
     return packaged.read_text(), f"mlprl.experiments/{PACKAGED_DEMO}"
 
 
-def load_demo(path: str | Path | None, overrides: list[str]) -> tuple[DemoSettings, ExperimentConfig]:
-    """Read a demo file; ``--set demo.x=...`` goes to the planner, other keys to the experiment."""
+def _read_demo_file(path: str | Path | None) -> tuple[dict[str, Any], dict[str, Any], str]:
     if path is None:
         text, where = default_demo_text()
     else:
@@ -122,13 +139,12 @@ def load_demo(path: str | Path | None, overrides: list[str]) -> tuple[DemoSettin
     data = parse_yaml(text, where) or {}
     if not isinstance(data, dict) or set(data) - {"demo", "experiment"}:
         raise ConfigError(f"{where}: the demo file has two sections, demo and experiment")
-    demo_data = dict(data.get("demo") or {})
-    exp_data = dict(data.get("experiment") or {})
-    demo_over = [o[len("demo."):] for o in overrides if o.startswith("demo.")]
-    exp_over = [o for o in overrides if not o.startswith("demo.")]
-    apply_overrides(demo_data, demo_over)
+    return dict(data.get("demo") or {}), dict(data.get("experiment") or {}), where
+
+
+def _validate_demo(demo_data: dict[str, Any]) -> DemoSettings:
     try:
-        demo = DemoSettings.model_validate(demo_data)
+        return DemoSettings.model_validate(demo_data)
     except ValidationError as exc:
         msgs = [
             f"config field 'demo.{'.'.join(str(p) for p in e['loc'])}': {e['msg']}"
@@ -136,75 +152,150 @@ def load_demo(path: str | Path | None, overrides: list[str]) -> tuple[DemoSettin
             for e in exc.errors()
         ]
         raise ConfigError("; ".join(msgs)) from None
-    return demo, build_config(exp_data, exp_over, where=where)
+
+
+def load_demo_variants(
+    path: str | Path | None, overrides: list[str]
+) -> list[tuple[str, DemoSettings, ExperimentConfig]]:
+    """The demo as configured, then each of its ``demo.fallbacks``: ``(name, settings, config)``.
+
+    A variant's ``set`` is applied to the file's sections first and the command line's
+    ``--set`` overrides last, so what the user sets holds in every variant. ``--set demo.x=...``
+    goes to the planner, other keys to the experiment."""
+    demo_file, exp_file, where = _read_demo_file(path)
+    user_demo = [o[len("demo."):] for o in overrides if o.startswith("demo.")]
+    user_exp = [o for o in overrides if not o.startswith("demo.")]
+    base_data = dict(demo_file)
+    apply_overrides(base_data, list(user_demo))
+    base = _validate_demo(base_data)
+    variants = [("as configured", [])] + [(f.name, list(f.set)) for f in base.fallbacks]
+    out = []
+    for name, rung in variants:
+        demo_data = dict(demo_file)
+        apply_overrides(demo_data, [o[len("demo."):] for o in rung if o.startswith("demo.")] + user_demo)
+        exp_over = [o for o in rung if not o.startswith("demo.")] + user_exp
+        label = where if not rung else f"{where} (fallback {name!r})"
+        out.append((name, _validate_demo(demo_data), build_config(dict(exp_file), exp_over, where=label)))
+    return out
+
+
+def load_demo(path: str | Path | None, overrides: list[str]) -> tuple[DemoSettings, ExperimentConfig]:
+    """Read a demo file: the planner settings and the experiment as configured (no fallback)."""
+    _, demo, cfg = load_demo_variants(path, overrides)[0]
+    return demo, cfg
 
 
 # ---------------------------------------------------------------------------------- measuring
-def measure_costs(cfg: ExperimentConfig, probe_steps: int) -> dict[str, Any]:
-    """Median wall seconds per control step at each level used, and per SAC update."""
-    import torch
+class CostProbe:
+    """Measures, on this machine and under the training jobs' thread counts, the wall seconds of
+    one control step at a ladder level and of one learner step (SAC gradient update plus the
+    action selection and replay insertion of a control step), and caches each measurement so
+    that the demo's fallback variants share what they have in common."""
 
-    from mlprl.experiments.runner import apply_devices
+    def __init__(self, probe_steps: int, update_repeats: int = 15) -> None:
+        self.probe_steps = probe_steps
+        self.update_repeats = update_repeats
+        self._levels: dict[str, dict[str, Any]] = {}
+        self._updates: dict[str, float] = {}
 
-    apply_devices(cfg)
-    plan = plan_ladder(cfg.env, cfg.devices.sim_device)
-    levels = []
-    horizon = None
-    obs_dim = action_dim = 0
-    for i in range(len(plan.make_kwargs)):
+    def costs(self, cfg: ExperimentConfig) -> dict[str, Any]:
+        """``{"levels": [...], "update_s": s, "horizon": n}`` for the levels ``cfg`` uses."""
+        from mlprl.experiments.runner import apply_devices
+
+        apply_devices(cfg)
+        plan = plan_ladder(cfg.env, cfg.devices.sim_device)
+        levels = []
+        for i in range(len(plan.make_kwargs)):
+            key = json.dumps([cfg.env.model_dump(mode="json", exclude={"levels"}),
+                              plan.ladder_levels[i], cfg.devices.sim_device, cfg.eval.suite],
+                             sort_keys=True)
+            if key not in self._levels:
+                self._levels[key] = self._measure_level(cfg, plan, i)
+            levels.append(dict(self._levels[key], level=i))
+        obs_dim, action_dim, horizon = levels[-1]["obs_dim"], levels[-1]["action_dim"], levels[-1]["horizon"]
+        key = json.dumps([obs_dim, action_dim, cfg.sac.model_dump(mode="json"),
+                          cfg.devices.learner_device, cfg.devices.learner_threads], sort_keys=True)
+        if key not in self._updates:
+            self._updates[key] = self._measure_update(cfg, obs_dim, action_dim)
+        return {"levels": levels, "update_s": self._updates[key], "horizon": horizon}
+
+    def _measure_level(self, cfg: ExperimentConfig, plan: Any, i: int) -> dict[str, Any]:
         env = make_env(plan, i, cfg.env)
         try:
             obs_dim = sum(int(np.prod(s.shape)) for s in env.observation_space.spaces.values())
             action_dim = int(env.action_space.shape[0])
-            horizon = env.spec.max_episode_steps if env.spec is not None else horizon
+            horizon = env.spec.max_episode_steps if env.spec is not None else None
             tasks = task_suite(cfg.env, cfg.eval.suite)
-            env.reset(seed=0, options=tasks[len(tasks) // 2].options)
+            options = tasks[len(tasks) // 2].options
+            env.reset(seed=0, options=options)
             action = np.full(action_dim, 0.3, dtype=np.float32)
             env.step(action)  # warm-up (compilation, caches)
             times = []
             lattice = 0
-            for _ in range(probe_steps):
+            for _ in range(self.probe_steps):
                 t0 = time.perf_counter()
                 _, _, term, trunc, info = env.step(action)
                 times.append(time.perf_counter() - t0)
                 lattice = int(info.get("lattice_updates", 0))
                 if term or trunc:
-                    env.reset(seed=0, options=tasks[len(tasks) // 2].options)
-            levels.append({"level": i, "make_kwargs": dict(plan.make_kwargs[i]),
-                           "step_s": statistics.median(times), "lattice_updates_per_step": lattice})
+                    env.reset(seed=0, options=options)
         finally:
             env.close()
-    from mlprl.rl.buffer import ReplayBuffer
-    from mlprl.rl.config import SACConfig
-    from mlprl.rl.sac import SAC
+        return {"make_kwargs": dict(plan.make_kwargs[i]), "step_s": statistics.median(times),
+                "lattice_updates_per_step": lattice, "obs_dim": obs_dim,
+                "action_dim": action_dim, "horizon": int(horizon or 200)}
 
-    with torch.random.fork_rng(devices=[]):
-        sac = SAC(obs_dim, action_dim, SACConfig(batch_size=cfg.sac.batch_size,
-                                        hidden_sizes=tuple(cfg.sac.hidden_sizes),
-                                        device=cfg.devices.learner_device))
-        buf = ReplayBuffer(obs_dim, action_dim, 4 * cfg.sac.batch_size, seed=0)
-        rng = np.random.default_rng(0)
+    def _measure_update(self, cfg: ExperimentConfig, obs_dim: int, action_dim: int) -> float:
+        """Median seconds of what training does per control step besides simulating, once past
+        ``learning_starts``: one action from the actor, one replay insertion, and
+        ``gradient_steps / train_freq`` SAC updates on a batch of the config's size."""
+        import torch
+
+        from mlprl.rl.buffer import ReplayBuffer
+        from mlprl.rl.config import SACConfig
+        from mlprl.rl.sac import SAC
+
         n = 4 * cfg.sac.batch_size
-        buf.add_batch(rng.standard_normal((n, obs_dim)).astype(np.float32),
-                      rng.uniform(-1, 1, (n, action_dim)).astype(np.float32),
-                      rng.standard_normal(n).astype(np.float32),
-                      rng.standard_normal((n, obs_dim)).astype(np.float32),
-                      np.zeros(n, dtype=np.float32))
-        for _ in range(3):
-            sac.update(buf.sample(cfg.sac.batch_size))
-        times = []
-        for _ in range(15):
-            t0 = time.perf_counter()
-            sac.update(buf.sample(cfg.sac.batch_size))
-            times.append(time.perf_counter() - t0)
-    update_s = statistics.median(times) * cfg.sac.gradient_steps / cfg.sac.train_freq
-    return {"levels": levels, "update_s": update_s, "horizon": int(horizon or 200)}
+        with torch.random.fork_rng(devices=[]):
+            sac = SAC(obs_dim, action_dim, SACConfig(
+                batch_size=cfg.sac.batch_size, hidden_sizes=tuple(cfg.sac.hidden_sizes),
+                learning_rate=cfg.sac.learning_rate, device=cfg.devices.learner_device))
+            buf = ReplayBuffer(obs_dim, action_dim, 2 * n, seed=0)
+            rng = np.random.default_rng(0)
+            buf.add_batch(rng.standard_normal((n, obs_dim)).astype(np.float32),
+                          rng.uniform(-1, 1, (n, action_dim)).astype(np.float32),
+                          rng.standard_normal(n).astype(np.float32),
+                          rng.standard_normal((n, obs_dim)).astype(np.float32),
+                          np.zeros(n, dtype=np.float32))
+            obs = rng.standard_normal(obs_dim).astype(np.float32)
+            per_step = cfg.sac.gradient_steps / cfg.sac.train_freq
+
+            def control_step() -> None:
+                a = sac.act(obs)
+                buf.add_batch(obs[None], a[None].astype(np.float32), np.zeros(1, np.float32),
+                              obs[None], np.zeros(1, np.float32))
+                for _ in range(max(1, round(per_step))):
+                    sac.update(buf.sample(cfg.sac.batch_size))
+
+            for _ in range(5):  # warm-up: optimiser state, allocator, thread pools
+                control_step()
+            times = []
+            for _ in range(self.update_repeats):
+                t0 = time.perf_counter()
+                control_step()
+                times.append(time.perf_counter() - t0)
+        return statistics.median(times) * per_step / max(1, round(per_step))
+
+
+def measure_costs(cfg: ExperimentConfig, probe_steps: int) -> dict[str, Any]:
+    """Median wall seconds per control step at each level used, and per learner step."""
+    return CostProbe(probe_steps).costs(cfg)
 
 
 # ---------------------------------------------------------------------------------- planning
-def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) -> dict[str, Any]:
-    """Budgets and per-method configs from measured costs (see the module docstring)."""
-    total_s = demo.minutes * 60.0
+def _fixed_and_lanes(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]):
+    """Predicted fixed seconds per method (start-up, evaluations, PID search), the lanes, and
+    per lane (its fixed seconds, its number of learning jobs)."""
     levels = costs["levels"]
     n_levels = len(levels)
     t_fine = levels[-1]["step_s"]
@@ -216,7 +307,6 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
     suite_s = n_tasks * episode_fine
     periodic_one = len(cfg.train.eval_tasks) * episode_fine
     n_stages = {"progressive": 2 * n_levels - 1, "sac": 1, "sac-mr": n_levels, "pid": 1}
-    learners = [m for m in demo.methods if m != "pid"]
     fixed: dict[str, float] = {}
     for m in demo.methods:
         f = demo.startup_s
@@ -228,21 +318,40 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
             f += (3 if (m == "progressive" and n_levels > 1) else 1) * suite_s
         fixed[m] = f
     lanes = _assign_lanes(demo.methods, fixed, demo.parallel)
-    # each lane: its fixed costs + T_train per learning job in it; the slowest lane sets T_train
     per_lane = []
     for lane in lanes:
         n_learn = sum(1 for m in lane if m != "pid")
         per_lane.append((sum(fixed[m] for m in lane), n_learn))
+    return fixed, lanes, per_lane, suite_s
+
+
+def minutes_needed(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) -> float:
+    """Smallest ``minutes`` whose plan gives each learning method ``min_train_s`` of training."""
+    _, _, per_lane, _ = _fixed_and_lanes(demo, cfg, costs)
+    return (demo.report_s + max(f + n * demo.min_train_s for f, n in per_lane)) / 60.0
+
+
+def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) -> dict[str, Any]:
+    """Budgets and per-method configs from measured costs (see the module docstring)."""
+    total_s = demo.minutes * 60.0
+    levels = costs["levels"]
+    n_levels = len(levels)
+    t_fine = levels[-1]["step_s"]
+    t_upd = costs["update_s"]
+    learners = [m for m in demo.methods if m != "pid"]
+    fixed, lanes, per_lane, suite_s = _fixed_and_lanes(demo, cfg, costs)
+    # each lane: its fixed costs + T_train per learning job in it; the slowest lane sets T_train
     budget = total_s - demo.report_s
     candidates = [(budget - f) / n for f, n in per_lane if n > 0]
     train_s = min(candidates) if candidates else 0.0
-    if learners and train_s < demo.min_train_s:
-        need = (demo.report_s + max(f + n * demo.min_train_s for f, n in per_lane)) / 60.0
+    if learners and train_s < demo.min_train_s - 1e-6:
+        need = minutes_needed(demo, cfg, costs)
         raise ConfigError(
             f"demo.minutes: {demo.minutes:g} min leaves {max(train_s, 0):.0f} s of training per "
-            f"method on this machine (finest level {1e3 * t_fine:.1f} ms per control step); "
-            f"give --minutes {math.ceil(need)} or more, or a cheaper ladder "
-            f"(e.g. --set env.levels=[0,1])"
+            f"method on this machine (finest level {1e3 * t_fine:.1f} ms per control step, "
+            f"learner step {1e3 * t_upd:.1f} ms, one suite evaluation {suite_s:.0f} s); "
+            f"give --minutes {math.ceil(need)} or more, or a cheaper variant (a coarser "
+            f"ladder, shorter episodes, fewer evaluation tasks: see demo.fallbacks)"
         )
     # progressive stage seconds and step estimate (for the periodic-eval spacing)
     base_s = demo.base_share * train_s
@@ -304,36 +413,48 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
     }
 
 
-def choose_plan(demo: DemoSettings, cfg: ExperimentConfig) -> tuple[dict[str, Any], ExperimentConfig, list[str]]:
-    """Measure every candidate level once, then plan the first level set that fits."""
-    choices = demo.level_choices or [cfg.env.levels]
-    n_ladder = None
-    if any(c is None for c in choices):
-        n_ladder = len(plan_ladder(cfg.env.model_copy(update={"levels": None})).make_kwargs)
-    choices = [list(range(n_ladder)) if c is None else list(c) for c in choices]
-    union = sorted({lvl for c in choices for lvl in c})
-    probe_cfg = cfg.model_copy(update={"env": cfg.env.model_copy(update={"levels": union})})
-    measured = measure_costs(probe_cfg, demo.probe_steps)
-    by_level = dict(zip(union, measured["levels"], strict=True))
-    for lvl in union:
-        m = by_level[lvl]
-        print(f"  ladder level {lvl} {m['make_kwargs']}: {1e3 * m['step_s']:.2f} ms per control step", flush=True)
-    print(f"  SAC update: {1e3 * measured['update_s']:.2f} ms", flush=True)
-    tried: list[str] = []
+def choose_plan(
+    variants: list[tuple[str, DemoSettings, ExperimentConfig]],
+    probe: CostProbe | Any,
+) -> tuple[dict[str, Any], DemoSettings, ExperimentConfig, list[str]]:
+    """Plan the first variant (the demo as configured, then its fallbacks) that fits its
+    ``minutes`` on this machine; ``probe.costs(cfg)`` measures (and caches) each variant's costs.
+
+    If none fits and ``overrun`` is ``run``, the last (cheapest) variant is planned with the
+    minutes it needs and a line says by how much the demo exceeds its target and why. Returns
+    ``(plan, settings, config, notes)``; the notes say which variants did not fit."""
+    notes: list[str] = []
     error: ConfigError | None = None
-    for choice in choices:
-        data = cfg.model_dump(mode="json")
-        data["env"]["levels"] = choice
-        candidate = build_config(data, where="demo level choice")
-        costs = dict(measured, levels=[dict(by_level[lvl], level=i) for i, lvl in enumerate(choice)])
+    for name, demo, cfg in variants:
+        costs = probe.costs(cfg)
+        levels = ", ".join(
+            f"L{lv['level']} {lv['make_kwargs']} {1e3 * lv['step_s']:.2f} ms" for lv in costs["levels"]
+        )
+        print(f"  {name}: {levels} per control step; learner step "
+              f"{1e3 * costs['update_s']:.2f} ms", flush=True)
         try:
-            return plan_demo(demo, candidate, costs), candidate, tried
+            return plan_demo(demo, cfg, costs), demo, cfg, notes
         except ConfigError as exc:
             error = exc
-            tried.append(f"ladder levels {choice} did not fit: {exc}")
-            print(f"  {tried[-1]}", flush=True)
+            notes.append(f"Demo variant '{name}' did not fit: {exc}")
+            print(f"  -> did not fit: {exc}", flush=True)
     assert error is not None
-    raise error
+    name, demo, cfg = variants[-1]
+    if demo.overrun == "error":
+        raise error
+    costs = probe.costs(cfg)
+    need = math.ceil(minutes_needed(demo, cfg, costs) * 10.0) / 10.0
+    line = (
+        f"Not even the cheapest demo variant ('{name}') fits {demo.minutes:g} min on this machine "
+        f"(finest level {1e3 * costs['levels'][-1]['step_s']:.1f} ms per control step, learner "
+        f"step {1e3 * costs['update_s']:.1f} ms): running it for {need:g} min instead, "
+        f"{need - demo.minutes:.1f} min over the target, with {demo.min_train_s:g} s of training "
+        f"per learning method (demo.min_train_s)."
+    )
+    print(f"  {line}", flush=True)
+    notes.append(line)
+    demo = demo.model_copy(update={"minutes": need})
+    return plan_demo(demo, cfg, costs), demo, cfg, notes
 
 
 def _assign_lanes(methods: list[str], fixed: dict[str, float], parallel: int) -> list[list[str]]:
@@ -417,6 +538,30 @@ def _run_lanes(queue, running, run_dirs, cfg_files, root, quiet) -> None:
         time.sleep(0.5)
 
 
+def planned_against_measured(plan: dict[str, Any], run_dirs: dict[str, Path]) -> str:
+    """One line comparing the planner's per-step costs with what the training jobs then spent
+    (``run.json``'s cost split: simulation and everything else per control step, per level)."""
+    from mlprl.experiments.runfolder import read_json
+
+    costs = plan["costs"]
+    parts = []
+    for m, run_dir in run_dirs.items():
+        path = Path(run_dir) / "run.json"
+        if m == "pid" or not path.is_file():
+            continue
+        for row in read_json(path).get("cost_by_level", []):
+            if not row.get("steps"):
+                continue
+            lvl = int(row["level"])
+            sim_ms = 1e3 * row["sim_s"] / row["steps"]
+            other_ms = 1e3 * row["other_s"] / row["steps"]
+            plan_sim = 1e3 * costs["levels"][lvl]["step_s"] if lvl < len(costs["levels"]) else float("nan")
+            parts.append(f"{m} L{lvl} simulation {sim_ms:.3g} ms (planned {plan_sim:.3g}), "
+                         f"rest {other_ms:.3g} ms (planned {1e3 * costs['update_s']:.3g})")
+    return ("Planner against training, per control step: " + "; ".join(parts)
+            + " (rest = updates, acting, bookkeeping; steps before learning_starts have no update)")
+
+
 def run_demo(
     out: str | Path = "reports/demo",
     runs: str | Path = "runs/demo",
@@ -432,11 +577,11 @@ def run_demo(
     from mlprl.experiments.report import write_report
 
     t_start = time.perf_counter()
-    demo, cfg = load_demo(config, list(overrides or []))
+    variants = load_demo_variants(config, list(overrides or []))
     if minutes is not None:
-        demo = demo.model_copy(update={"minutes": float(minutes)})
+        variants = [(n, d.model_copy(update={"minutes": float(minutes)}), c) for n, d, c in variants]
     print(f"{time.strftime('%H:%M:%S')} measuring costs on {machine_label(machine_info())} ...", flush=True)
-    plan, cfg, tried = choose_plan(demo, cfg)
+    plan, demo, cfg, tried = choose_plan(variants, CostProbe(variants[0][1].probe_steps))
     costs = plan["costs"]
     root = Path(runs) / time.strftime("%Y%m%d-%H%M%S")
     root.mkdir(parents=True, exist_ok=True)
@@ -467,8 +612,9 @@ def run_demo(
         + "; ".join(" then ".join(lane) for lane in plan["lanes"]),
         "Measured before training: "
         + ", ".join(f"L{x['level']} {1e3 * x['step_s']:.3g} ms/control step" for x in lv)
-        + f"; SAC update {1e3 * costs['update_s']:.3g} ms (batch {cfg.sac.batch_size}, "
-        f"hidden {cfg.sac.hidden_sizes})",
+        + f"; learner step (action, replay insertion, SAC update) {1e3 * costs['update_s']:.3g} ms "
+        f"(batch {cfg.sac.batch_size}, hidden {cfg.sac.hidden_sizes}, one thread)",
+        planned_against_measured(plan, run_dirs),
     ]
     order = [m for m in demo.methods if m in run_dirs]
     report = write_report(

@@ -1,0 +1,128 @@
+"""The demo planner's fallback chain and the thread settings its cost probe relies on.
+
+The chain is driven with hypothetical costs 10x slower than the 2-core AMD EPYC (AVX2) VM the
+project runs on (measured there by the planner: 20.6 / 106 / 616 ms per control step at the jet
+``cpu`` ladder's 64x128 / 128x256 / 256x512, about 39 ms per SAC update of 256-unit networks):
+the demo must still end with a plan, never with an error.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from mlprl.experiments.config import ConfigError
+from mlprl.experiments.demo import choose_plan, load_demo_variants
+
+DEMO = Path(__file__).resolve().parents[1] / "configs" / "demo.yaml"
+
+# seconds per control step on the reference VM, by (ladder, ladder level)
+VM_STEP_S = {("cpu", 0): 0.0206, ("cpu", 1): 0.106, ("cpu", 2): 0.616,
+             ("tiny", 0): 0.0060, ("tiny", 1): 0.0206}
+
+
+class FakeProbe:
+    """Costs from the table above times ``slowdown``; a SAC update scales with the hidden
+    width squared (39 ms at 256 units on the VM). Records the variants asked for."""
+
+    def __init__(self, slowdown: float) -> None:
+        self.slowdown = slowdown
+        self.asked: list[tuple[str, tuple[int, ...]]] = []
+
+    def costs(self, cfg):
+        levels = list(cfg.env.levels)
+        self.asked.append((cfg.env.ladder, tuple(levels)))
+        width = cfg.sac.hidden_sizes[0]
+        return {
+            "levels": [{"level": i, "make_kwargs": {"level": lvl, "ladder": cfg.env.ladder},
+                        "step_s": self.slowdown * VM_STEP_S[(cfg.env.ladder, lvl)]}
+                       for i, lvl in enumerate(levels)],
+            "update_s": self.slowdown * 0.039 * (width / 256) ** 2,
+            "horizon": int(cfg.env.max_episode_steps),
+        }
+
+
+def test_fallback_chain_reaches_the_cheapest_variant_at_10x_slower(capsys) -> None:
+    """10x slower than the VM: every variant is tried in the order of configs/demo.yaml, and
+    only the cheapest (tiny ladder, 11 tasks, 64-unit networks, 60-step episodes) fits the 15
+    minutes; it is planned with at least ``min_train_s`` per learning method."""
+    variants = load_demo_variants(DEMO, [])
+    assert len(variants) >= 5
+    probe = FakeProbe(10.0)
+    plan, demo, cfg, notes = choose_plan(variants, probe)
+    assert len(probe.asked) == len(variants)
+    assert probe.asked[0] == ("cpu", (0, 2)) and probe.asked[-1] == ("tiny", (0, 1))
+    assert cfg.env.ladder == "tiny" and cfg.eval.suite == "jfc11"
+    assert cfg.sac.hidden_sizes == [64, 64] and cfg.env.max_episode_steps == 60
+    assert demo.minutes == 15.0 and plan["train_s_per_method"] >= demo.min_train_s
+    assert sum(n.startswith("Demo variant") for n in notes) == len(variants) - 1
+    assert "did not fit" in capsys.readouterr().out
+    for c in plan["configs"].values():  # the plan's configs are the cheapest variant's
+        assert c.env.ladder == "tiny" and c.devices.learner_threads == 1
+
+
+def test_when_nothing_fits_the_cheapest_variant_runs_longer_with_a_reason(capsys) -> None:
+    """40x slower than the VM: nothing fits, and the cheapest variant is planned anyway with
+    the minutes it needs, with a note saying by how much the demo exceeds 15 minutes and why."""
+    variants = load_demo_variants(DEMO, [])
+    probe = FakeProbe(40.0)
+    plan, demo, cfg, notes = choose_plan(variants, probe)
+    assert len(probe.asked) == len(variants) + 1  # every variant, then the last again
+    assert cfg.env.ladder == "tiny" and cfg.env.max_episode_steps == 60
+    assert demo.minutes > 15.0 and plan["minutes"] == demo.minutes
+    assert plan["train_s_per_method"] >= demo.min_train_s - 1e-6
+    assert sum(n.startswith("Demo variant") for n in notes) == len(variants)
+    assert "min over the target" in notes[-1] and "cheapest" in notes[-1]
+    assert "min over the target" in capsys.readouterr().out
+
+
+def test_fallback_chain_stops_at_the_first_variant_that_fits() -> None:
+    """At the VM's own costs the 256x512 finest level does not fit 15 minutes (one 21-task
+    suite evaluation alone takes 21 x 100 x 0.62 s = 22 min) but a cheaper variant does, and the
+    planner stops there without an overrun."""
+    variants = load_demo_variants(DEMO, [])
+    probe = FakeProbe(1.0)
+    plan, demo, cfg, notes = choose_plan(variants, probe)
+    assert probe.asked[0] == ("cpu", (0, 2)) and len(probe.asked) < len(variants)
+    assert cfg.env.levels != [0, 2] and demo.minutes == 15.0
+    assert not any("over the target" in n for n in notes)
+    assert plan["train_s_per_method"] >= demo.min_train_s
+
+
+def test_overrun_error_setting_stops_with_the_minutes_needed() -> None:
+    """``demo.overrun: error`` keeps the old behaviour: a one-line error naming --minutes."""
+    variants = load_demo_variants(DEMO, ["demo.overrun=error"])
+    with pytest.raises(ConfigError, match="--minutes"):
+        choose_plan(variants, FakeProbe(40.0))
+
+
+def test_user_overrides_hold_in_every_variant() -> None:
+    """A --set on the command line wins over a fallback's own setting."""
+    variants = load_demo_variants(DEMO, ["sac.batch_size=32", "demo.minutes=7"])
+    assert all(c.sac.batch_size == 32 and d.minutes == 7 for _, d, c in variants)
+
+
+def test_learner_threads_hold_after_numba_starts_its_pool() -> None:
+    """numba's OpenMP layer shares torch's libgomp and sets OpenMP's thread count when its pool
+    starts; ``apply_devices`` must leave torch at the requested count (fresh interpreter)."""
+    code = textwrap.dedent("""
+        import torch
+        from mlprl.experiments.config import build_config
+        from mlprl.experiments.runner import apply_devices
+        cfg = build_config({"env": {"id": "mlprl/ToyAttitude-v0"},
+                            "devices": {"sim_threads": 1, "learner_threads": 1}})
+        apply_devices(cfg)
+        import numba, numpy as np
+        @numba.njit(parallel=True)
+        def f(a):
+            for i in numba.prange(a.size):
+                a[i] += 1.0
+        f(np.zeros(64))
+        print(torch.get_num_threads())
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "1"
