@@ -9,9 +9,9 @@ import pytest
 import torch
 from torch import nn
 
+from mlprl.rl.distributions import gaussian_log_prob, tanh_log_det
 from mlprl.rl.filters import AutoEncoderFilter, filter_chain, filter_loss
 from mlprl.rl.multilevel import MultiLevelPolicy
-from mlprl.rl.networks import gaussian_log_prob, tanh_log_det
 from mlprl.rl.obs import ObsLayout
 
 LAYOUT = ObsLayout(proprio_dim=6, task_dim=2)

@@ -17,9 +17,11 @@ import pytest
 import torch
 from torch import nn
 
+from mlprl.rl import sac_fast
+from mlprl.rl.actor import SquashedGaussianActor
 from mlprl.rl.buffer import Batch
 from mlprl.rl.config import SACConfig
-from mlprl.rl.networks import SquashedGaussianActor, squashed_gaussian_sample
+from mlprl.rl.distributions import squashed_gaussian_sample
 from mlprl.rl.sac import SAC
 
 OBS, ACT = 6, 2
@@ -257,14 +259,16 @@ def test_fast_general_path_equals_reference_with_hook_extra_loss_and_frozen_part
     _assert_same_learners(fast, reference)
 
 
-def test_direct_update_is_used_only_where_it_applies():
+def test_direct_update_is_used_only_where_it_applies(monkeypatch):
     """The default learner takes the direct path; the general path is kept for partial updates,
     a critic-input hook, an extra actor loss and a partly frozen actor (checked through which
     actor method runs)."""
     calls = []
     sac = SAC(OBS, ACT, CFG)
-    original = sac.actor.sample_saved
-    sac.actor.sample_saved = lambda *a, **k: calls.append(1) or original(*a, **k)
+    original = sac_fast.actor_sample_saved
+    monkeypatch.setattr(
+        sac_fast, "actor_sample_saved", lambda *a, **k: calls.append(1) or original(*a, **k)
+    )
     sac.update(make_batch())
     assert calls == [1]
     sac.update(make_batch(), train_critic=False)
@@ -273,8 +277,9 @@ def test_direct_update_is_used_only_where_it_applies():
     sac.update(make_batch(), actor_params=list(sac.actor.mean_head.parameters()))
     assert calls == [1]
     hooked = SAC(OBS, ACT, CFG, critic_obs_fn=lambda obs: obs * 1.0)
-    original = hooked.actor.sample_saved
-    hooked.actor.sample_saved = lambda *a, **k: calls.append(2) or original(*a, **k)
+    monkeypatch.setattr(
+        sac_fast, "actor_sample_saved", lambda *a, **k: calls.append(2) or original(*a, **k)
+    )
     hooked.update(make_batch())
     assert calls == [1]
 

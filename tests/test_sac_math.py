@@ -13,14 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from mlprl.rl.networks import (
-    SquashedGaussianActor,
-    TwinQ,
-    gaussian_log_prob,
-    mlp,
-    squashed_gaussian_sample,
-    tanh_log_det,
-)
+from mlprl.rl.actor import SquashedGaussianActor
+from mlprl.rl.critic import TwinQ
+from mlprl.rl.distributions import gaussian_log_prob, squashed_gaussian_sample, tanh_log_det
+from mlprl.rl.mlp import mlp
 
 
 def squashed_log_density(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor):

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from mlprl.rl.networks import mlp
+from mlprl.rl.mlp import mlp
 
 
 class AutoEncoderFilter(nn.Module):

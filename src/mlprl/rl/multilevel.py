@@ -12,7 +12,7 @@ each a Gaussian in pre-squash space. The modules' Gaussians are independent and 
     u = sum_r u_r,  u ~ N(sum_r mu_r, sum_r std_r^2),  a = tanh(u),
 
 so the policy is one diagonal Gaussian followed by one tanh and ``log pi(a|s)`` is exact
-(change of variables with the stable tanh log-determinant, :mod:`mlprl.rl.networks`). The total
+(change of variables with the stable tanh log-determinant, :mod:`mlprl.rl.distributions`). The total
 log std is ``0.5 * logsumexp_r(2 log_std_r)`` (exactly ``log_std_0`` when no residual is
 active). Each residual module starts with its mean head at exactly zero (weights and bias) and
 its log-std head at a constant ``residual_init_log_std`` (weights zero), so adding it leaves the
@@ -34,15 +34,18 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from mlprl.rl.actor import SquashedGaussianActor
+from mlprl.rl.distributions import squashed_gaussian_sample
+from mlprl.rl.fast_kernels import fused_squashed_gaussian_sample
 from mlprl.rl.filters import AutoEncoderFilter, filter_chain, filter_loss
-from mlprl.rl.networks import SquashedGaussianActor, squashed_gaussian_sample
 from mlprl.rl.obs import ObsLayout
 
 
 class MultiLevelPolicy(nn.Module):
     """Filters + base + residual Gaussian modules for ``n_levels`` resolution levels.
 
-    Implements the SAC actor interface (``sample``, ``deterministic``) of :mod:`mlprl.rl.networks`.
+    Implements the SAC actor interface (``sample``, ``deterministic``) of :mod:`mlprl.rl.actor`,
+    with its ``fast`` switch (fused or plain sample; SAC sets it on this and on every module).
 
     Args:
         layout: sizes of the window s^p and of s^i in the flat observation.
@@ -53,6 +56,7 @@ class MultiLevelPolicy(nn.Module):
         bottleneck_dim: width of each filter's code.
         filter_hidden_sizes: each filter's encoder hidden widths.
         residual_init_log_std: initial log std of a residual module (mean starts at 0).
+        fast: fused forwards (see :mod:`mlprl.rl.actor`); the same values.
     """
 
     def __init__(
@@ -65,6 +69,7 @@ class MultiLevelPolicy(nn.Module):
         bottleneck_dim: int = 8,
         filter_hidden_sizes: Sequence[int] = (64,),
         residual_init_log_std: float = -5.0,
+        fast: bool = True,
     ) -> None:
         super().__init__()
         if n_levels < 1:
@@ -77,10 +82,11 @@ class MultiLevelPolicy(nn.Module):
         self.layout = layout
         self.action_dim = int(action_dim)
         self.n_levels = int(n_levels)
+        self.fast = bool(fast)
         d = layout.flat_dim
-        self.base = SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds)
+        self.base = SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds, fast)
         self.residuals = nn.ModuleList(
-            SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds)
+            SquashedGaussianActor(d, action_dim, hidden_sizes, log_std_bounds, fast)
             for _ in range(n_levels - 1)
         )
         self.filters = nn.ModuleList(
@@ -185,6 +191,8 @@ class MultiLevelPolicy(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised action ``tanh(u)`` and its exact log-probability (B,)."""
         mean, log_std = self.gaussian_params(obs)
+        if self.fast:
+            return fused_squashed_gaussian_sample(mean, log_std, generator)
         return squashed_gaussian_sample(mean, log_std, generator)
 
     def deterministic(

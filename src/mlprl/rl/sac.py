@@ -3,13 +3,16 @@
 API notes for code built on this class (stable: the constructor, ``update``, ``act``,
 ``set_actor_params``, ``actor_params``, ``state_dict``/``load_state_dict``):
 
-- the actor may implement ``sample``/``deterministic`` (:class:`~mlprl.rl.networks.Actor`) or
+- the actor may implement ``sample``/``deterministic`` (:class:`~mlprl.rl.actor.Actor`) or
   only ``gaussian_params(obs) -> (mean, log_std)`` (pre-squash); SAC then squashes it itself;
 - two update paths compute the same update: the reference one (``SAC(fast=False)``,
-  :meth:`SAC._update_reference`: autograd and ``torch.optim.Adam``, shaped like CleanRL's and
-  SB3's SAC) is the definition; the fast one (``fast=True``, the default, :mod:`mlprl.rl.sac_fast`:
-  hand-written backwards, fused Adam stepped directly) is tested against it in float64. Both
-  serve every actor, the progressive trainer's multi-level policy included.
+  :meth:`SAC._update_reference`: autograd through plain networks and ``torch.optim.Adam``,
+  shaped like CleanRL's and SB3's SAC) is the definition; the fast one (``fast=True``, the
+  default, :mod:`mlprl.rl.sac_fast`: fused network kernels with hand-written backwards, fused
+  Adam stepped directly) is tested against it in float64. Both serve every actor, the
+  progressive trainer's multi-level policy included. ``fast`` is set on every network of the
+  learner that has a ``fast`` attribute (:mod:`mlprl.rl.actor`): its fused forward
+  (:mod:`mlprl.rl.fast_kernels`) or its plain PyTorch one.
 
 One :meth:`SAC.update` on a batch ``(s, a, r, s', d)`` (``d`` = terminated) does, in order:
 
@@ -54,15 +57,12 @@ import torch
 from torch import nn
 
 from mlprl.rl import sac_fast
+from mlprl.rl.actor import Actor, GaussianParamsActor, SquashedGaussianActor
 from mlprl.rl.buffer import Batch
 from mlprl.rl.config import SACConfig
-from mlprl.rl.networks import (
-    Actor,
-    GaussianParamsActor,
-    SquashedGaussianActor,
-    TwinQ,
-    squashed_gaussian_sample,
-)
+from mlprl.rl.critic import TwinQ
+from mlprl.rl.distributions import squashed_gaussian_sample
+from mlprl.rl.fast_kernels import fused_squashed_gaussian_sample
 
 CriticObsFn = Callable[[torch.Tensor], torch.Tensor]
 ExtraActorLoss = Callable[[torch.Tensor], torch.Tensor]
@@ -75,14 +75,15 @@ class SAC:
         obs_dim: size of the (flat) observation given to ``act``, ``update`` and the actor.
         action_dim: size of the action.
         config: hyper-parameters; ``config.seed`` seeds network initialisation and sampling.
-        actor: an :class:`~mlprl.rl.networks.Actor` module; by default a
-            :class:`~mlprl.rl.networks.SquashedGaussianActor` with ``config.hidden_sizes``.
+        actor: an :class:`~mlprl.rl.actor.Actor` module; by default a
+            :class:`~mlprl.rl.actor.SquashedGaussianActor` with ``config.hidden_sizes``.
         critic_obs_dim: size of what the critics see, ``c(s)``; defaults to ``obs_dim``.
         critic_obs_fn: the hook ``c``, mapping a batch of observations (B, obs_dim) to critic
             inputs (B, critic_obs_dim); identity if None.
         actor_params: the actor parameters the actor optimiser trains (default: all).
-        fast: take the fast path of :mod:`mlprl.rl.sac_fast` (fused Adam, hand-written
-            backwards; the default) instead of the reference update (autograd, plain Adam).
+        fast: take the fast path of :mod:`mlprl.rl.sac_fast` (fused network kernels and
+            Adam, hand-written backwards; the default) instead of the reference update
+            (autograd through the plain networks, plain Adam); set on the networks too.
 
     Attributes:
         actor, critic, critic_target: the networks (``critic_target`` never takes gradients).
@@ -126,18 +127,22 @@ class SAC:
             torch.default_generator.manual_seed(cfg.seed)
             if actor is None:
                 actor = SquashedGaussianActor(
-                    obs_dim, action_dim, cfg.hidden_sizes, cfg.log_std_bounds
+                    obs_dim, action_dim, cfg.hidden_sizes, cfg.log_std_bounds, fast=self.fast
                 )
-            self.critic = TwinQ(self.critic_obs_dim, action_dim, cfg.hidden_sizes, n_critics=2)
+            self.critic = TwinQ(
+                self.critic_obs_dim, action_dim, cfg.hidden_sizes, n_critics=2, fast=self.fast
+            )
         if not isinstance(actor, nn.Module):
             raise ValueError(f"actor must be a torch.nn.Module, got {type(actor).__name__}")
+        for module in actor.modules():  # the fused or the plain forward of each network
+            if isinstance(getattr(module, "fast", None), bool):
+                module.fast = self.fast
         if isinstance(actor, Actor):
             self._sample = actor.sample
             self._deterministic = actor.deterministic
         elif isinstance(actor, GaussianParamsActor):
-            self._sample = lambda obs, gen: squashed_gaussian_sample(
-                *actor.gaussian_params(obs), gen
-            )
+            squash = fused_squashed_gaussian_sample if self.fast else squashed_gaussian_sample
+            self._sample = lambda obs, gen: squash(*actor.gaussian_params(obs), gen)
             self._deterministic = lambda obs: torch.tanh(actor.gaussian_params(obs)[0])
         else:
             raise ValueError(
@@ -166,9 +171,10 @@ class SAC:
         self.set_actor_params(self.actor.parameters() if actor_params is None else actor_params)
         self.num_updates = 0
         self.direct_actor = True
-        """Use the autograd-free update (:meth:`_update_direct`) where it applies: the default
-        actor with all its parameters trained, no critic-input hook, no extra loss, actor and
-        critics both trained. False forces the general path (same values; tests compare)."""
+        """Fast path only: use the autograd-free update (:func:`mlprl.rl.sac_fast.update_direct`)
+        where it applies: the default actor with all its parameters trained, no critic-input
+        hook, no extra loss, actor and critics both trained. False forces the general path
+        (same values; tests compare)."""
 
     # ------------------------------------------------------------------ parameters and optimisers
     def _adam(self, params: Sequence[torch.Tensor]) -> torch.optim.Adam:
@@ -221,7 +227,7 @@ class SAC:
         """Within the block, actor parameters outside ``actor_params`` enter as constants
         (``requires_grad`` off, restored on exit), so no graph is recorded for them and no
         gradient is computed for them: the hand-written network backwards
-        (:mod:`mlprl.rl.networks`) skip what their inputs do not need."""
+        (:mod:`mlprl.rl.fast_kernels`) skip what their inputs do not need."""
         switched = [p for p in self._frozen_actor if p.requires_grad]
         for p in switched:
             p.requires_grad_(False)

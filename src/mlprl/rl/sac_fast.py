@@ -1,20 +1,21 @@
 """The fast path of :class:`mlprl.rl.sac.SAC` (``SAC(fast=True)``, the default).
 
-The same update as the reference :meth:`mlprl.rl.sac.SAC.update` (same steps, same order, same
-noise draws; tests compare the two in float64), computed faster (docs/performance-sac.md): stacked twin critics with a hand-written backward, called
-directly (no autograd engine) in the critic step and the actor loss; no critic weight gradients
-in the actor loss, and its action gradient taken through each sample's minimising critic only
-(:meth:`~mlprl.rl.networks.TwinQ.min_action_grads`); the actor trunk, heads and squashed sample
-as single autograd nodes with hand-written backwards; fused Adam stepped through
-:func:`adam_step` (same kernels, without ``Optimizer.step``'s Python bookkeeping); foreach
-Polyak; closed-form temperature gradient; actor parameters outside ``actor_params`` enter the
-actor forward as constants (so frozen modules cost no backward); one host sync per update (the
-metrics). For the default actor with every part trained (no critic-input hook, no extra loss)
-the whole update runs without autograd (:meth:`SAC._update_direct`): the actor is evaluated
-once on ``cat(s, s')`` (steps 1 and 3 use the same actor, before step 4's Adam step) and
-differentiated by hand (:meth:`~mlprl.rl.networks.SquashedGaussianActor.param_grads`); the
-noise is drawn in the same order as in the general path, so both give the same values (tests
-compare them in float64).
+The same update as the reference :meth:`mlprl.rl.sac.SAC._update_reference` (same steps, same
+order, same noise draws; tests compare the two in float64), computed faster
+(docs/performance-sac.md) with the kernels of :mod:`mlprl.rl.fast_kernels`: stacked twin critics
+with a hand-written backward, called directly (no autograd engine) in the critic step and the
+actor loss; no critic weight gradients in the actor loss, and its action gradient taken through
+each sample's minimising critic only (:func:`~mlprl.rl.fast_kernels.critic_min_action_grads`);
+the actor trunk, heads and squashed sample as single autograd nodes with hand-written backwards
+(the networks' ``fast`` forwards); fused Adam stepped through :func:`adam_step` (same kernels,
+without ``Optimizer.step``'s Python bookkeeping); foreach Polyak; closed-form temperature
+gradient; actor parameters outside ``actor_params`` enter the actor forward as constants (so
+frozen modules cost no backward); one host sync per update (the metrics). For the default actor
+with every part trained (no critic-input hook, no extra loss) the whole update runs without
+autograd (:func:`update_direct`): the actor is evaluated once on ``cat(s, s')`` (steps 1 and 3
+use the same actor, before step 4's Adam step) and differentiated by hand
+(:func:`~mlprl.rl.fast_kernels.actor_param_grads`); the noise is drawn in the same order as in
+the general path, so both give the same values (tests compare them in float64).
 
 Both entry points take the learner itself (its networks, optimisers, generator and hooks) and
 serve every actor SAC accepts, the progressive trainer's multi-level policy included: the
@@ -33,6 +34,14 @@ from typing import Any
 import torch
 
 from mlprl.rl.buffer import Batch
+from mlprl.rl.fast_kernels import (
+    actor_param_grads,
+    actor_sample_saved,
+    critic_forward_saved,
+    critic_input_grads,
+    critic_min_action_grads,
+    critic_param_grads,
+)
 
 
 def _torch_minor(version: str) -> tuple[int, int]:
@@ -198,10 +207,10 @@ def update(
             # without gradient), so the critic step is computed directly, without the
             # autograd engine: dJ/dQ_j = (Q_j - y) / B, then the stacked backward.
             critic_obs = sac._critic_obs(batch.obs)
-            q, saved = sac.critic.forward_saved(critic_obs, batch.actions)
+            q, saved = critic_forward_saved(sac.critic, critic_obs, batch.actions)
             td_error = q - target.unsqueeze(0)
             critic_loss = 0.5 * td_error.square().mean(1).sum()
-            grads = sac.critic.param_grads(saved, td_error / td_error.shape[1])
+            grads = critic_param_grads(sac.critic, saved, td_error / td_error.shape[1])
             del saved
         for param, grad in zip(sac._critic_params, grads, strict=True):
             param.grad = grad
@@ -225,16 +234,16 @@ def update(
         # it carries a gradient); dJ/dlog pi = alpha / B. autograd then takes these
         # gradients through the actor (and the hook and the extra loss) in one pass.
         with torch.no_grad():
-            q_pi, saved = sac.critic.forward_saved(critic_obs, pi_action)
+            q_pi, saved = critic_forward_saved(sac.critic, critic_obs, pi_action)
             q_min, argmin = q_pi.min(0)
             n = q_min.shape[0]
             actor_loss = (alpha * log_pi - q_min).mean()
             if critic_obs.requires_grad:
                 grad_q = torch.zeros_like(q_pi).scatter_(0, argmin.unsqueeze(0), -1.0 / n)
-                grad_obs, grad_action = sac.critic.input_grads(saved, grad_q, obs=True)
+                grad_obs, grad_action = critic_input_grads(sac.critic, saved, grad_q, obs=True)
             else:  # each sample through its minimising critic only
                 grad_obs = None
-                grad_action = sac.critic.min_action_grads(saved, argmin, -1.0 / n)
+                grad_action = critic_min_action_grads(sac.critic, saved, argmin, -1.0 / n)
             del saved
         pairs = [(pi_action, grad_action), (log_pi, (alpha / n).expand_as(log_pi))]
         if grad_obs is not None:
@@ -271,7 +280,7 @@ def update_direct(sac: Any, batch: Batch, train_alpha: bool) -> dict[str, float]
     evaluated once on ``cat(s, s')`` (it is the same actor for the actor loss and the
     target, both taken before the actor step), with the noise drawn as the general path
     draws it (``s`` rows first, then ``s'`` rows, from the learner's generator), and its
-    gradient is taken by :meth:`SquashedGaussianActor.param_grads` on the ``s`` rows.
+    gradient is taken by :func:`~mlprl.rl.fast_kernels.actor_param_grads` on the ``s`` rows.
     """
     cfg = sac.config
     actor = sac.actor
@@ -286,7 +295,7 @@ def update_direct(sac: Any, batch: Batch, train_alpha: bool) -> dict[str, float]
     eps[n:].normal_(generator=sac.generator)
     with torch.no_grad():
         both = torch.cat((obs, next_obs))
-        actions, log_probs, actor_saved = actor.sample_saved(both, eps)
+        actions, log_probs, actor_saved = actor_sample_saved(actor, both, eps)
         pi_action, next_action = actions[:n], actions[n:]
         log_pi, next_log_pi = log_probs[:n], log_probs[n:]
         metrics["values/log_pi"] = log_pi.mean()
@@ -300,23 +309,23 @@ def update_direct(sac: Any, batch: Batch, train_alpha: bool) -> dict[str, float]
         next_q = sac.critic_target(next_obs, next_action).min(0).values
         soft_v = next_q - alpha * next_log_pi
         target = batch.rewards + torch.where(batch.terminated > 0.5, 0.0, cfg.gamma * soft_v)
-        q, saved = sac.critic.forward_saved(obs, batch.actions)
+        q, saved = critic_forward_saved(sac.critic, obs, batch.actions)
         td_error = q - target.unsqueeze(0)
         metrics["losses/critic"] = 0.5 * td_error.square().mean(1).sum()
         metrics["values/q"] = q.mean()
-        grads = sac.critic.param_grads(saved, td_error / td_error.shape[1])
+        grads = critic_param_grads(sac.critic, saved, td_error / td_error.shape[1])
         del saved
         for param, grad in zip(sac._critic_params, grads, strict=True):
             param.grad = grad
         adam_step(sac.critic_optimizer)
 
         # actor: J = mean(alpha log pi - min_j Q_j(s, a~)) through the updated critics
-        q_pi, saved = sac.critic.forward_saved(obs, pi_action)
+        q_pi, saved = critic_forward_saved(sac.critic, obs, pi_action)
         q_min, argmin = q_pi.min(0)
         metrics["losses/actor"] = (alpha * log_pi - q_min).mean()
-        grad_action = sac.critic.min_action_grads(saved, argmin, -1.0 / n)
+        grad_action = critic_min_action_grads(sac.critic, saved, argmin, -1.0 / n)
         del saved
-        grads = actor.param_grads(actor_saved, grad_action, alpha / n, rows=n)
+        grads = actor_param_grads(actor, actor_saved, grad_action, alpha / n, rows=n)
         del actor_saved
         for param, grad in zip(sac._all_actor_params, grads, strict=True):
             param.grad = grad
