@@ -77,7 +77,8 @@ def train(
         raise ValueError(f"eval_every must be >= 0, got {eval_every}")
     if eval_episodes < 1:
         raise ValueError(f"eval_episodes must be >= 1, got {eval_episodes}")
-    cfg = replace(config or SACConfig(), seed=seed)
+    # 1000 random warm-up steps as in docs/sac-pendulum.md (the schema's default is 500)
+    cfg = replace(config or SACConfig(learning_starts=1000, buffer_size=1_000_000), seed=seed)
     start = time.perf_counter()
     env = gym.make(ENV_ID)
     obs_dim = int(np.prod(env.observation_space.shape))
