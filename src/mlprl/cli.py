@@ -275,5 +275,25 @@ def bench_env(
     emit(result, as_json, f"{env} ladder {ladder!r}: cost per control step")
 
 
+@bench_app.command("train")
+def bench_train(
+    config: str = typer.Option(None, "--config", help="Run config (default: configs/jfc-cpu.yaml)."),
+    level: int = typer.Option(0, "--level", min=0, help="Ladder level of the config's ladder."),
+    steps: int = typer.Option(300, "--steps", min=10, help="Timed control steps per sample."),
+    repeats: int = typer.Option(3, "--repeats", min=1, help="Samples per mode (median)."),
+    threads: int = typer.Option(1, "--threads", min=1, help="Threads of the simulation and of the learner, each."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+) -> None:
+    """Training control steps per second, serial against async rollout, UTD 1, same run."""
+    from mlprl.bench.train import run_train_bench
+    from mlprl.experiments.config import ConfigError
+
+    try:
+        result = run_train_bench(config, level=level, steps=steps, repeats=repeats, threads=threads)
+    except (ValueError, RuntimeError, ConfigError) as exc:
+        fail(str(exc))
+    emit(result, as_json, "training control steps per second")
+
+
 if __name__ == "__main__":  # pragma: no cover
     app()

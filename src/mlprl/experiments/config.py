@@ -328,6 +328,12 @@ class DeviceSettings(ConfigSection):
     """CPU threads of the simulation kernels (``numba.set_num_threads``; at most the cores numba sees)."""
     learner_threads: int = Field(1, ge=1, le=1024)
     """CPU threads of torch (``torch.set_num_threads``)."""
+    rollout: Literal["serial", "async"] = "serial"
+    """Where the training environment steps: ``serial`` = in the learner's process, between updates; ``async`` = in a worker process beside the learner, overlapped with the updates (same update-to-data ratio, one update of policy lag; needs ``sim_threads + learner_threads`` cores to pin both)."""
+    pin_threads: bool = True
+    """``async`` only: pin the learner to ``learner_threads`` cores and the worker to ``sim_threads`` others, when the machine has that many."""
+    worker_timeout_s: float = Field(600.0, gt=0.0, le=86400.0)
+    """``async`` only: a worker that answers no call for this many seconds is taken as hung, killed and restarted (its episode dropped)."""
 
 
 class ExperimentConfig(ConfigSection):

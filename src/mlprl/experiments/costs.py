@@ -63,6 +63,23 @@ class CostMeter:
             )
         self.levels = [LevelCost(**c) for c in levels]
 
+    def record(self, level: int, kind: str, sim_s: float, info: dict[str, Any]) -> None:
+        """Count one ``reset`` or ``step`` (``kind``) of ``sim_s`` wall seconds at ``level``."""
+        cost = self.levels[level]
+        cost.sim_s += sim_s
+        if kind == "reset":
+            cost.resets += 1
+        else:
+            cost.steps += 1
+        cost.lattice_updates += int(info.get("lattice_updates", 0))
+
+    def recorder(self, level: int):
+        """``record(kind, sim_s, info)`` for one level: what an environment worker's learner-side
+        proxy calls after each reset or step it ran remotely."""
+        if not 0 <= level < len(self.levels):
+            raise ValueError(f"level must be in [0, {len(self.levels) - 1}], got {level}")
+        return lambda kind, sim_s, info: self.record(level, kind, sim_s, info)
+
 
 class MeteredEnv(gym.Wrapper):
     """Count the wall time, steps and lattice updates of an env into ``meter.levels[level]``."""
@@ -77,17 +94,11 @@ class MeteredEnv(gym.Wrapper):
     def reset(self, **kwargs: Any):
         t0 = time.perf_counter()
         obs, info = self.env.reset(**kwargs)
-        cost = self._meter.levels[self._level]
-        cost.sim_s += time.perf_counter() - t0
-        cost.resets += 1
-        cost.lattice_updates += int(info.get("lattice_updates", 0))
+        self._meter.record(self._level, "reset", time.perf_counter() - t0, info)
         return obs, info
 
     def step(self, action: Any):
         t0 = time.perf_counter()
         out = self.env.step(action)
-        cost = self._meter.levels[self._level]
-        cost.sim_s += time.perf_counter() - t0
-        cost.steps += 1
-        cost.lattice_updates += int(out[4].get("lattice_updates", 0))
+        self._meter.record(self._level, "step", time.perf_counter() - t0, out[4])
         return out

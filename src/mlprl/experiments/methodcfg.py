@@ -19,6 +19,7 @@ from mlprl.experiments.envs import resolve_level
 def _base_config(cfg: ExperimentConfig, n_levels: int):
     from mlprl.rl.api import FilterConfig, MethodConfig, PIDConfig, PlateauConfig
     from mlprl.rl.config import SACConfig
+    from mlprl.rl.rollout import RolloutConfig
 
     # The run config's sac section is the learner's schema (mlprl.rl.config.SACHyperParameters);
     # the learner-only device and seed come from the devices section and the run's seed.
@@ -53,6 +54,13 @@ def _base_config(cfg: ExperimentConfig, n_levels: int):
         **cfg.progressive.model_dump(exclude={"plateau"}),
         plateau=plateau,
         pid=pid,
+        rollout=RolloutConfig(
+            mode=cfg.devices.rollout,
+            sim_threads=cfg.devices.sim_threads,
+            learner_threads=cfg.devices.learner_threads,
+            pin_threads=cfg.devices.pin_threads,
+            worker_timeout_s=cfg.devices.worker_timeout_s,
+        ),
         seed=cfg.seed,
     )
 

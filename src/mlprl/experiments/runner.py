@@ -26,8 +26,13 @@ and redone.
 
 from __future__ import annotations
 
+import errno
+import functools
 import math
+import os
+import shutil
 import signal
+import tempfile
 import time
 from collections import deque
 from pathlib import Path
@@ -67,6 +72,23 @@ def _ratio_text(value: float | None) -> str:
 
 EVAL_KEYS = ("avg_reward_per_step", "success_ratio", "pre_exits", "stable_duration")
 """Summary entries logged as ``eval/<key>`` by the periodic evaluation."""
+
+
+class LevelEnvFactory:
+    """Builds the training environment of one level, metered into the run's cost meter.
+
+    ``remote_parts()`` is what an environment worker process needs (the asynchronous rollout):
+    a picklable ``make`` without the meter, and the meter's recorder for this level, called in
+    the learner's process with the worker's timings."""
+
+    def __init__(self, plan: LadderPlan, index: int, env: Any, meter: CostMeter) -> None:
+        self.plan, self.index, self.env, self.meter = plan, index, env, meter
+
+    def __call__(self) -> MeteredEnv:
+        return MeteredEnv(make_env(self.plan, self.index, self.env), self.meter, self.index)
+
+    def remote_parts(self):
+        return functools.partial(make_env, self.plan, self.index, self.env), self.meter.recorder(self.index)
 
 
 def apply_devices(config: ExperimentConfig) -> None:
@@ -160,13 +182,8 @@ class TrainingRun:
 
     # ------------------------------------------------------------------ construction
     def _factories(self) -> list:
-        def factory(i: int):
-            def make():
-                return MeteredEnv(make_env(self.plan, i, self.config.env), self.meter, i)
-
-            return make
-
-        return [factory(i) for i in range(self.n_levels)]
+        return [LevelEnvFactory(self.plan, i, self.config.env, self.meter)
+                for i in range(self.n_levels)]
 
     def _method_config(self):
         from mlprl.rl.api import make_method

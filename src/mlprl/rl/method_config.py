@@ -16,6 +16,7 @@ import numpy as np
 
 from mlprl.errors import require
 from mlprl.rl.config import SACConfig
+from mlprl.rl.rollout import RolloutConfig
 
 
 @dataclass(frozen=True)
@@ -190,6 +191,9 @@ class MethodConfig:
     """Optional plateau early stop of each stage; None = stages end on their budgets."""
     pid: PIDConfig = field(default_factory=PIDConfig)
     """PID baseline."""
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    """Where the training environment runs: in the learner's process (serial) or in a worker
+    process overlapped with the updates (async; :mod:`mlprl.rl.rollout`)."""
     seed: int = 0
     """Seed of the method's generators (env resets, random actions); networks use sac.seed.
     Allowed: >= 0."""
@@ -285,6 +289,7 @@ class MethodConfig:
         if p.get("gains") is not None:
             p["gains"] = tuple(p["gains"])
         data["pid"] = PIDConfig(**p)
+        data["rollout"] = RolloutConfig(**(data.get("rollout") or {}))  # absent: serial
         data["level_steps"] = tuple(data["level_steps"])
         if data.get("stage_wall_fractions") is not None:
             data["stage_wall_fractions"] = tuple(data["stage_wall_fractions"])

@@ -55,6 +55,7 @@ from mlprl.rl.method import (
 from mlprl.rl.method_config import MethodConfig
 from mlprl.rl.obs import ObsLayout
 from mlprl.rl.plateau import PlateauTracker
+from mlprl.rl.rollout import AsyncRollout, RemoteEnv, WorkerLost
 from mlprl.rl.sac import SAC
 
 
@@ -81,8 +82,16 @@ class StagedSACTrainer(Method):
         level0 = self._plan[0].level
         env = self.env_factories[level0]()
         self.layout, self.action_dim = check_spaces(env)
-        self._env: gym.Env | None = env
+        self._rollout: AsyncRollout | None = None
+        if config.rollout.mode == "async":
+            env.close()  # the worker process builds its own
+            env, level0 = None, None
+            self._rollout = AsyncRollout(self.env_factories, config.rollout)
+        self._env: gym.Env | RemoteEnv | None = env
         self._env_level: int | None = level0
+        self.dropped_episodes = 0
+        """Episodes lost with a worker that died or hung (async rollout)."""
+        self._restarts_before = 0
         self.learner = self._make_learner()
         sac = config.sac
         self.buffer = ReplayBuffer(
@@ -150,6 +159,11 @@ class StagedSACTrainer(Method):
         return {"final": lambda obs: self.act(obs, deterministic=True)}
 
     def close(self) -> None:
+        self._close_env()
+        if self._rollout is not None:
+            self._rollout.close()  # a later train() starts a new worker
+
+    def _close_env(self) -> None:
         if self._env is not None:
             self._env.close()
         self._env = None
@@ -243,24 +257,59 @@ class StagedSACTrainer(Method):
         self._stage_started = False
         if self.finished or self._plan[self.stage_index].level != plan.level:
             self._obs = None  # the running episode is abandoned at a resolution change
-            self.close()
+            self._close_env()
         if self._ckpt_fn is not None:
             self._ckpt_fn(self, "stage_end")
 
-    def _ensure_env(self, level: int) -> gym.Env:
+    def _ensure_env(self, level: int) -> gym.Env | RemoteEnv:
         if self._env is None or self._env_level != level:
-            self.close()
-            self._env = self.env_factories[level]()
+            self._close_env()
+            if self._rollout is not None:
+                self._env = self._rollout.make(level)
+            else:
+                self._env = self.env_factories[level]()
             check_same_spaces(self._env, self.layout, self.action_dim, level)
             self._env_level = level
         return self._env
+
+    def _updates_due(self, in_flight: int) -> bool:
+        """Whether a round of updates is due after this step; ``in_flight`` = 1 when the step's
+        transition is still being simulated (async rollout) and not in the buffer yet."""
+        size = self.buffer.size + in_flight
+        step = self.global_step + in_flight
+        return (self.buffer.size >= 1 and size >= self._update_after
+                and step % self.config.sac.train_freq == 0)
+
+    def _update_round(self, plan: StagePlan) -> dict[str, float]:
+        sac = self.config.sac
+        kwargs = self._update_kwargs(plan)
+        metrics: dict[str, float] = {}
+        for _ in range(sac.gradient_steps):
+            metrics = self.learner.update(self.buffer.sample(sac.batch_size, sac.device), **kwargs)
+        self._last_metrics = metrics
+        return metrics
+
+    def _lost_step(self, t0: float) -> None:
+        """The worker died or hung during this step (async rollout): it has been restarted;
+        the partial episode is dropped and counted, the step is not."""
+        self.dropped_episodes += 1
+        self._obs = None
+        self._env = None
+        self._env_level = None
+        dt = time.perf_counter() - t0
+        self._train_wall_s += dt
+        self.stage_timeline[-1]["wall_s"] += dt
 
     def _step_once(self, plan: StagePlan) -> None:
         t0 = time.perf_counter()
         entry = self.stage_timeline[-1]
         env = self._ensure_env(plan.level)
         if self._obs is None:
-            obs, info = env.reset(seed=int(self.rng.integers(2**31 - 1)))
+            try:
+                obs, info = env.reset(seed=int(self.rng.integers(2**31 - 1)))
+            except WorkerLost:
+                self._lost_step(t0)
+                return
             lat = int(info.get("lattice_updates", 0))
             self.lattice_updates_total += lat
             entry["lattice_updates"] += lat
@@ -270,7 +319,19 @@ class StagedSACTrainer(Method):
             action = self.rng.uniform(-1.0, 1.0, self.action_dim).astype(np.float32)
         else:
             action = self.learner.act(self._obs, deterministic=False).astype(np.float32)
-        next_obs, reward, terminated, truncated, info = env.step(action)
+        metrics: dict[str, float] = {}
+        overlap = self._rollout is not None
+        if overlap:  # the worker simulates while the learner updates on the data so far
+            env.step_send(action)
+            if self._updates_due(in_flight=1):
+                metrics = self._update_round(plan)
+            try:
+                next_obs, reward, terminated, truncated, info = env.step_recv()
+            except WorkerLost:
+                self._lost_step(t0)
+                return
+        else:
+            next_obs, reward, terminated, truncated, info = env.step(action)
         next_flat = self.layout.flatten(next_obs)
         reward = float(reward)
         self.buffer.add(self._obs, action, reward, next_flat, bool(terminated))
@@ -279,15 +340,17 @@ class StagedSACTrainer(Method):
         lat = int(info.get("lattice_updates", 0))
         self.lattice_updates_total += lat
         entry["lattice_updates"] += lat
-        metrics: dict[str, float] = {}
-        sac = self.config.sac
-        if self.buffer.size >= self._update_after and self.global_step % sac.train_freq == 0:
-            kwargs = self._update_kwargs(plan)
-            for _ in range(sac.gradient_steps):
-                metrics = self.learner.update(
-                    self.buffer.sample(sac.batch_size, sac.device), **kwargs
-                )
-            self._last_metrics = metrics
+        if not overlap and self._updates_due(in_flight=0):
+            metrics = self._update_round(plan)
+        if overlap:
+            metrics = dict(metrics)
+            if metrics:  # the step's action came from the weights before this round of updates
+                metrics["rollout/policy_lag_updates"] = float(self.config.sac.gradient_steps)
+            restarts = self._rollout.restarts
+            if restarts != self._restarts_before:
+                metrics["rollout/worker_restarts"] = float(restarts)
+                metrics["rollout/dropped_episodes"] = float(self.dropped_episodes)
+                self._restarts_before = restarts
         self._ep_return += reward
         self._ep_len += 1
         dt = time.perf_counter() - t0
@@ -354,6 +417,7 @@ class StagedSACTrainer(Method):
                 "stage_started": self._stage_started,
                 "update_after": self._update_after,
                 "random_until": self._random_until,
+                "dropped_episodes": self.dropped_episodes,
             },
             "stage_plan": [asdict(p) for p in self._plan],
             "stage_timeline": self.stage_timeline,
@@ -411,6 +475,7 @@ class StagedSACTrainer(Method):
         self._stage_started = bool(c["stage_started"])
         self._update_after = int(c["update_after"])
         self._random_until = int(c["random_until"])
+        self.dropped_episodes = int(c.get("dropped_episodes", 0))
         self.stage_timeline = list(manifest["stage_timeline"])
         self._plateau.load_state_dict(manifest["plateau"])
         self.rng = rng_from_json(manifest["rng"])

@@ -1,0 +1,116 @@
+"""Training throughput: control steps with their gradient updates per wall second, with the
+environment in the learner's process (``serial``) and in a worker process beside it (``async``).
+
+The run is plain SAC at one ladder level of a config (default ``configs/jfc-cpu.yaml``), one
+update per control step (UTD 1, the config's batch and network sizes). Each sample trains a
+fresh method for ``learning_starts`` random steps (not timed) and then ``steps`` timed control
+steps; the modes alternate sample by sample so that other load on the machine hits both alike,
+and the figure per mode is the median over samples. The ratio async / serial is the speed-up of
+overlapping simulation with learning; on 2 cores the ideal is
+``(t_sim + t_update) / max(t_sim, t_update)``, printed beside it from the serial samples' own
+split of time.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+MODES = ("serial", "async")
+
+
+def _config(config: str | Path, level: int, steps: int, mode: str, threads: int, seed: int):
+    from mlprl.experiments.config import load_config
+
+    overrides = [
+        "method=sac",
+        f"seed={seed}",
+        f"env.levels=[{level}]",
+        f"devices.rollout={mode}",
+        f"devices.sim_threads={threads}",
+        f"devices.learner_threads={threads}",
+        "sac.train_freq=1",
+        "sac.gradient_steps=1",
+    ]
+    cfg = load_config(config, overrides)
+    data = cfg.model_dump(mode="json")
+    warm = max(cfg.sac.batch_size, min(cfg.sac.learning_starts, 4 * cfg.sac.batch_size))
+    data["sac"]["learning_starts"] = warm
+    data["schedule"].update(sac_steps=warm + steps, wall_budget_s=None, sac_seconds=None,
+                            level_seconds=None, filter_seconds=None)
+    from mlprl.experiments.config import build_config
+
+    return build_config(data, where="bench train"), warm
+
+
+def _one_sample(config: str | Path, level: int, steps: int, mode: str, threads: int,
+                seed: int) -> dict[str, float]:
+    from mlprl.experiments.costs import CostMeter
+    from mlprl.experiments.envs import plan_ladder
+    from mlprl.experiments.methodcfg import method_config
+    from mlprl.experiments.runner import LevelEnvFactory, apply_devices
+    from mlprl.rl.api import make_method
+    from mlprl.rl.method import StepEvent
+
+    cfg, warm = _config(config, level, steps, mode, threads, seed)
+    apply_devices(cfg)
+    plan = plan_ladder(cfg.env, cfg.devices.sim_device)
+    meter = CostMeter(1)
+    factories = [LevelEnvFactory(plan, 0, cfg.env, meter)]
+    mcfg = method_config(cfg, 1, lambda m: None)
+    method = make_method("sac", factories, mcfg)
+    marks: dict[str, float] = {}
+    sim_at_warm = [0.0]
+
+    def callback(event) -> bool:
+        if isinstance(event, StepEvent) and event.global_step == warm:
+            marks["t0"] = time.perf_counter()
+            sim_at_warm[0] = meter.sim_s
+        return True
+
+    try:
+        method.train(callback)
+    finally:
+        method.close()
+    wall = time.perf_counter() - marks["t0"]
+    sim = meter.sim_s - sim_at_warm[0]
+    return {"steps_per_s": steps / wall, "sim_s_per_step": sim / steps,
+            "rest_s_per_step": max(wall - sim, 0.0) / steps}
+
+
+def run_train_bench(
+    config: str | Path | None = None, level: int = 0, steps: int = 300, repeats: int = 3,
+    threads: int = 1, seed: int = 0,
+) -> dict[str, Any]:
+    """Control steps per second of serial and async training (see the module docstring)."""
+    from mlprl.experiments.machine import machine_info
+
+    if config is None:
+        import mlprl
+
+        config = Path(mlprl.__file__).resolve().parents[2] / "configs" / "jfc-cpu.yaml"
+    if steps < 10:
+        raise ValueError(f"steps must be >= 10, got {steps}")
+    if repeats < 1:
+        raise ValueError(f"repeats must be >= 1, got {repeats}")
+    samples: dict[str, list[dict[str, float]]] = {m: [] for m in MODES}
+    for _ in range(repeats):
+        for mode in MODES:
+            samples[mode].append(_one_sample(config, level, steps, mode, threads, seed))
+    out: dict[str, Any] = {"config": str(config), "level": level, "steps": steps,
+                           "repeats": repeats, "threads_each": threads, "update_to_data": 1}
+    for mode in MODES:
+        rates = [s["steps_per_s"] for s in samples[mode]]
+        out[mode] = {
+            "steps_per_s": statistics.median(rates),
+            "steps_per_s_samples": rates,
+            "sim_ms_per_step": 1e3 * statistics.median(s["sim_s_per_step"] for s in samples[mode]),
+            "rest_ms_per_step": 1e3 * statistics.median(s["rest_s_per_step"] for s in samples[mode]),
+        }
+    sim, rest = out["serial"]["sim_ms_per_step"], out["serial"]["rest_ms_per_step"]
+    out["ratio_async_over_serial"] = out["async"]["steps_per_s"] / out["serial"]["steps_per_s"]
+    out["ideal_ratio"] = (sim + rest) / max(sim, rest) if max(sim, rest) > 0 else None
+    out["machine"] = machine_info()
+    return out
