@@ -75,6 +75,8 @@ class SACHyperParameters(ConfigSection):
     """Initial entropy coefficient alpha (log alpha is what is optimised)."""
     autotune_alpha: bool = True
     """Tune alpha automatically towards ``target_entropy``; ``false`` keeps it at ``init_alpha``."""
+    fast_update: bool = True
+    """The update path: ``true`` = the fast path (fused network kernels and Adam, hand-written backward passes, :mod:`mlprl.rl.sac_fast`); ``false`` = the reference update (plain autograd and ``torch.optim.Adam``, :mod:`mlprl.rl.sac`). Both compute the same update (float64 tests)."""
     target_entropy: float | None = Field(None, ge=-1000.0, le=1000.0)
     """Entropy target of the alpha tuning; ``null`` = -dim(A)."""
 

@@ -84,6 +84,7 @@ class SAC:
         fast: take the fast path of :mod:`mlprl.rl.sac_fast` (fused network kernels and
             Adam, hand-written backwards; the default) instead of the reference update
             (autograd through the plain networks, plain Adam); set on the networks too.
+            ``None`` = ``config.fast_update`` (the run config's ``sac.fast_update``).
 
     Attributes:
         actor, critic, critic_target: the networks (``critic_target`` never takes gradients).
@@ -103,14 +104,14 @@ class SAC:
         critic_obs_dim: int | None = None,
         critic_obs_fn: CriticObsFn | None = None,
         actor_params: Iterable[nn.Parameter] | None = None,
-        fast: bool = True,
+        fast: bool | None = None,
     ) -> None:
         if obs_dim < 1:
             raise ValueError(f"obs_dim must be >= 1, got {obs_dim}")
         if action_dim < 1:
             raise ValueError(f"action_dim must be >= 1, got {action_dim}")
         self.config = config if config is not None else SACConfig()
-        self.fast = bool(fast)
+        self.fast = bool(self.config.fast_update if fast is None else fast)
         cfg = self.config
         self.obs_dim = int(obs_dim)
         self.action_dim = int(action_dim)
