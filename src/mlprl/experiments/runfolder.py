@@ -15,11 +15,18 @@ Layout of ``runs/<env>__<method>__<seed>__<time>/``::
 Every file is written atomically (temporary file in the same folder, fsync, ``os.replace``), and a
 checkpoint folder is assembled under a temporary name and renamed into place only once complete,
 so a process killed at any instant leaves the previous checkpoint readable.
+
+Integrity (docs/reliability.md). ``runner.json`` holds the sha256 of the method's
+``manifest.json`` and of its own content, and the manifest the sha256 of every other file, so
+:meth:`CheckpointStore.check` finds a checkpoint that was cut short or altered after it was
+written; :meth:`CheckpointStore.newest_good` skips such checkpoints (resume then falls back to the
+previous good one) and :meth:`CheckpointStore.quarantine` renames them ``damaged-step-*``.
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import shutil
@@ -50,6 +57,24 @@ def create_run_dir(root: str | Path, name: str) -> Path:
             path.mkdir()
         except FileExistsError:
             continue
+        return path
+    raise RuntimeError(f"could not create a fresh run folder for {name!r} under {root}")
+
+
+def publish_run_dir(staging: str | Path, root: str | Path, name: str) -> Path:
+    """Rename a fully written ``staging`` folder to ``root/name`` (``name-2``, ... if taken)."""
+    staging, root = Path(staging), Path(root)
+    for i in range(1, 1000):
+        path = root / (name if i == 1 else f"{name}-{i}")
+        if path.exists():
+            continue
+        try:
+            os.rename(staging, path)
+        except OSError:
+            if path.exists():
+                continue
+            raise
+        _fsync_dir(root)
         return path
     raise RuntimeError(f"could not create a fresh run folder for {name!r} under {root}")
 
@@ -89,6 +114,25 @@ def atomic_write_json(path: str | Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
 
 
+def _sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _write_delay() -> None:
+    """The soak test's slow-write option (``MLPRL_CHECKPOINT_FILE_DELAY_S``, see
+    :mod:`mlprl.rl.checkpoint`), without importing torch here."""
+    try:
+        delay = float(os.environ.get("MLPRL_CHECKPOINT_FILE_DELAY_S", "0") or 0)
+    except ValueError:
+        delay = 0.0
+    if delay > 0:
+        time.sleep(delay)
+
+
 def _json_default(obj: Any) -> Any:
     try:
         import numpy as np
@@ -120,6 +164,8 @@ class MetricsLog:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         new = not self.path.exists() or self.path.stat().st_size == 0
+        self.rows = 0 if new else count_rows(self.path)
+        """Data rows in the file (saved with each checkpoint: resume cuts the file back to it)."""
         self._fh = open(self.path, "a", newline="", encoding="utf-8")  # noqa: SIM115
         self._writer = csv.writer(self._fh)
         if new:
@@ -136,20 +182,31 @@ class MetricsLog:
                 (int(step), f"{wall_s:.4f}", int(lattice_updates), int(stage), int(level), key,
                  repr(float(value)))
             )
+            self.rows += 1
         self._fh.flush()
+
+    def sync(self) -> None:
+        """Flush and fsync (before a checkpoint: the rows it counts are on disk)."""
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
 
     def close(self) -> None:
         if not self._fh.closed:
             self._fh.close()
 
     @staticmethod
-    def truncate_after(path: str | Path, step: int) -> int:
-        """Rewrite ``path`` atomically keeping rows with ``step <= step``; returns rows dropped."""
+    def truncate_after(path: str | Path, step: int, rows_at_step: int | None = None) -> int:
+        """Rewrite ``path`` atomically keeping rows with ``step <= step`` (and, when
+        ``rows_at_step`` is given, only the first ``rows_at_step`` rows: those logged before the
+        checkpoint was written; rows of the same step logged after it are redone by the resumed
+        run); returns the number of rows dropped."""
         path = Path(path)
         if not path.exists():
             return 0
         rows = read_metrics(path)
         keep = [r for r in rows if r["step"] <= step]
+        if rows_at_step is not None:
+            keep = keep[: max(0, int(rows_at_step))]
         lines = [",".join(METRIC_COLUMNS)]
         for r in keep:
             lines.append(
@@ -158,6 +215,11 @@ class MetricsLog:
             )
         atomic_write_text(path, "\n".join(lines) + "\n")
         return len(rows) - len(keep)
+
+
+def count_rows(path: str | Path) -> int:
+    """Data rows of a ``metrics.csv`` as :func:`read_metrics` reads them."""
+    return len(read_metrics(path))
 
 
 def read_metrics(path: str | Path, keys: Iterable[str] | None = None) -> list[dict[str, Any]]:
@@ -192,14 +254,23 @@ class CheckpointInfo:
     step: int
     """Global control step at which it was taken."""
     reason: str
-    """``periodic``, ``stage_end`` or ``final``."""
+    """``start`` (step 0, written when the run is created), ``periodic``, ``stage_end`` or
+    ``final``."""
+
+
+def _state_digest(state: dict[str, Any]) -> str:
+    """sha256 of a runner state without its ``checksum`` entry (canonical JSON)."""
+    body = {k: v for k, v in state.items() if k != "checksum"}
+    text = json.dumps(body, sort_keys=True, default=_json_default, allow_nan=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 class CheckpointStore:
     """Atomic checkpoints under ``<run>/checkpoints``; keeps the newest periodic ones.
 
     A checkpoint is complete when its folder has its final name and holds ``runner.json``
-    (written last, inside the temporary folder, before the rename).
+    (written last, inside the temporary folder, before the rename); it is good when
+    :meth:`check` finds every file as written.
     """
 
     RUNNER_FILE = "runner.json"
@@ -212,8 +283,14 @@ class CheckpointStore:
         self.keep_periodic = keep_periodic
 
     def clean_partial(self) -> list[Path]:
-        """Remove temporary folders left by a kill; returns what was removed."""
+        """Remove temporary folders left by a kill; returns what was removed. A checkpoint moved
+        aside to be replaced (``.tmp-old-<name>-<pid>``) whose replacement never arrived is moved
+        back instead."""
         removed = []
+        for p in self.root.glob(".tmp-old-*"):
+            name = p.name[len(".tmp-old-"):].rsplit("-", 1)[0]
+            if name.startswith("step-") and not (self.root / name).exists():
+                os.replace(p, self.root / name)
         for p in self.root.glob(".tmp-*"):
             shutil.rmtree(p, ignore_errors=True)
             removed.append(p)
@@ -229,6 +306,11 @@ class CheckpointStore:
         try:
             write(tmp)
             state = dict(runner_state, step=int(step), reason=reason, written=time.time())
+            manifest = tmp / "method" / "manifest.json"
+            if manifest.is_file():
+                state["manifest_sha256"] = _sha256_file(manifest)
+            state["checksum"] = _state_digest(state)
+            _write_delay()
             atomic_write_json(tmp / self.RUNNER_FILE, state)
             if final.exists():
                 # Same step saved twice (periodic and stage end coincide): keep the stronger reason.
@@ -258,7 +340,57 @@ class CheckpointStore:
             state = read_json(runner)
         except (OSError, json.JSONDecodeError):
             return None
-        return CheckpointInfo(path, int(state["step"]), str(state.get("reason", "periodic")))
+        try:
+            return CheckpointInfo(path, int(state["step"]), str(state.get("reason", "periodic")))
+        except (KeyError, TypeError, ValueError):
+            return None
+
+    def check(self, info: CheckpointInfo) -> str | None:
+        """``None`` if the checkpoint is good, else one line saying what is damaged: runner.json
+        altered, method/manifest.json missing or altered, a file listed in the manifest missing
+        or altered. Checkpoints written before checksums existed are checked for presence."""
+        from mlprl.rl.checkpoint import DamagedCheckpoint, verify_checkpoint
+
+        try:
+            state = read_json(info.path / self.RUNNER_FILE)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            return f"{self.RUNNER_FILE} unreadable ({exc})"
+        if not isinstance(state, dict):
+            return f"{self.RUNNER_FILE} does not hold a JSON object"
+        if "checksum" in state and state["checksum"] != _state_digest(state):
+            return f"{self.RUNNER_FILE} does not match its checksum"
+        manifest = info.path / "method" / "manifest.json"
+        if not manifest.is_file():
+            return "method/manifest.json is missing"
+        if "manifest_sha256" in state and _sha256_file(manifest) != state["manifest_sha256"]:
+            return "method/manifest.json does not match its sha256 in runner.json"
+        try:
+            verify_checkpoint(info.path / "method")
+        except DamagedCheckpoint as exc:
+            return str(exc).replace(str(info.path) + os.sep, "")
+        return None
+
+    def newest_good(self) -> tuple[CheckpointInfo | None, list[tuple[CheckpointInfo, str]]]:
+        """The newest good checkpoint (by step, whatever ``latest.json`` says: it may lag
+        behind a checkpoint renamed into place just before a kill) and the damaged ones newer
+        than it, newest first, each with :meth:`check`'s reason."""
+        damaged = []
+        for info in reversed(self.list()):
+            problem = self.check(info)
+            if problem is None:
+                return info, damaged
+            damaged.append((info, problem))
+        return None, damaged
+
+    def quarantine(self, info: CheckpointInfo) -> Path:
+        """Rename a damaged checkpoint ``damaged-<name>`` (kept for inspection, never loaded)."""
+        for i in range(1, 1000):
+            dest = self.root / (f"damaged-{info.path.name}" + ("" if i == 1 else f"-{i}"))
+            if not dest.exists():
+                os.replace(info.path, dest)
+                _fsync_dir(self.root)
+                return dest
+        raise RuntimeError(f"could not rename damaged checkpoint {info.path}")
 
     def list(self) -> list[CheckpointInfo]:
         """Complete checkpoints, oldest first."""
@@ -266,24 +398,19 @@ class CheckpointStore:
         return sorted((i for i in infos if i is not None), key=lambda i: i.step)
 
     def latest(self) -> CheckpointInfo | None:
-        """The newest complete checkpoint (``latest.json`` if valid, else the newest folder)."""
-        pointer = self.root / "latest.json"
-        if pointer.is_file():
-            try:
-                info = self._info(self.root / read_json(pointer)["name"])
-            except (OSError, KeyError, json.JSONDecodeError):
-                info = None
-            if info is not None:
-                return info
+        """The newest complete checkpoint: the newest folder by step (``latest.json`` is
+        written after the folder is renamed into place, so a kill in between leaves it one
+        checkpoint behind)."""
         infos = self.list()
         return infos[-1] if infos else None
 
     def resolve(self, name: str | None) -> CheckpointInfo:
         """A checkpoint by folder name, step number, ``latest`` or ``None`` (= latest)."""
         if name in (None, "latest", "final"):
-            info = self.latest()
+            info, damaged = self.newest_good()
             if info is None:
-                raise ValueError(f"no complete checkpoint in {self.root}")
+                what = f" ({len(damaged)} damaged)" if damaged else ""
+                raise ValueError(f"no good checkpoint in {self.root}{what}")
             return info
         candidates = {i.path.name: i for i in self.list()}
         if name in candidates:

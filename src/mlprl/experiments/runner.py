@@ -20,8 +20,17 @@ the level being trained, ``train.eval_level: current``); each result is one row 
 in ``metrics.csv`` at the current step, training wall time and lattice updates.
 
 A killed run (even SIGKILL) loses at most the steps since its last checkpoint: on resume the
-metrics after the checkpoint's step are dropped from ``metrics.csv`` and TensorBoard (purge_step)
-and redone.
+metrics logged after the checkpoint are dropped from ``metrics.csv`` (cut back to the row count
+saved with the checkpoint) and TensorBoard (purge_step, then the checkpoint step's rows logged
+again from ``metrics.csv``) and redone. A fresh run folder is assembled under a hidden temporary
+name with its config and a step-0 checkpoint and renamed into place, so every run folder resumes.
+Resume skips damaged checkpoints (checksums, see :mod:`mlprl.experiments.runfolder`) with one
+warning each. A file of the run folder that cannot be written (disk full, read-only, file size
+limit) stops the run with status ``failed`` and a one-line message saying how to resume
+(:attr:`TrainingRun.failure`); the previous checkpoint stays intact. docs/reliability.md.
+
+Test hook (``mlprl bench soak``): ``MLPRL_SOAK_EPISODE_CUTS`` (comma-separated steps) makes an
+uninterrupted run abandon its running episode at those checkpoint steps, as a resumed run does.
 """
 
 from __future__ import annotations
@@ -59,10 +68,20 @@ from mlprl.experiments.runfolder import (
     MetricsLog,
     atomic_write_json,
     atomic_write_text,
-    create_run_dir,
+    publish_run_dir,
     read_json,
+    read_metrics,
     run_name,
 )
+
+DISK_ERRNOS = frozenset(
+    getattr(errno, name) for name in ("ENOSPC", "EDQUOT", "EFBIG", "EACCES", "EPERM", "EROFS", "EIO")
+    if hasattr(errno, name)
+)
+"""``OSError`` numbers that mean the run folder cannot be written (the run stops, status failed)."""
+
+EPISODE_CUTS_ENV = "MLPRL_SOAK_EPISODE_CUTS"
+"""Test hook: steps at which an uninterrupted run abandons its episode as a resumed run does."""
 
 
 def _ratio_text(value: float | None) -> str:
@@ -164,6 +183,12 @@ class TrainingRun:
         self.n_evals = 0
         self.resumed_from: dict[str, Any] | None = None
         self._resumes: list[dict[str, Any]] | None = None
+        self.warnings: list[str] = []
+        """One-line warnings of :meth:`resume` (damaged checkpoints skipped)."""
+        self.failure: str | None = None
+        """Set when the run stopped because its folder could not be written: the message."""
+        self._diverged_logged = 0
+        self._episode_cuts = _episode_cuts()
         # live state
         self._stop = False
         self._stage = (0, "base", 0)
@@ -211,17 +236,23 @@ class TrainingRun:
         task_suite(config.env, config.eval.suite)
         apply_devices(config)
         name = run_name(family.name, config.method, config.seed)
-        run_dir = create_run_dir(out_root, name)
+        root = Path(out_root)
+        root.mkdir(parents=True, exist_ok=True)
+        # assembled under a hidden name, published once it has its config and a step-0
+        # checkpoint: a run folder always resumes, whenever the process is killed
+        staging = Path(tempfile.mkdtemp(prefix=f".{name}.tmp-", dir=root))
         try:
-            run = cls(run_dir, config, quiet)
+            run = cls(staging, config, quiet)
             mcfg = run._method_config()
             run.method = make_method(config.method, run._factories(), mcfg)
+            atomic_write_text(staging / "config.yaml", dump_config(config))
+            run.checkpoint("start")
+            run_dir = publish_run_dir(staging, root, name)
         except BaseException:
-            import shutil
-
-            shutil.rmtree(run_dir, ignore_errors=True)
+            shutil.rmtree(staging, ignore_errors=True)
             raise
-        atomic_write_text(run_dir / "config.yaml", dump_config(config))
+        run.run_dir = run_dir
+        run.store.root = run_dir / "checkpoints"
         run._write_run_json("created")
         return run
 
@@ -237,31 +268,61 @@ class TrainingRun:
         apply_devices(config)
         run = cls(run_dir, config, quiet)
         run.store.clean_partial()
-        info = run.store.latest()
-        if info is None:
-            raise ValueError(
-                f"{str(run_dir)!r} has no complete checkpoint to resume from; start a new run"
-            )
-        state = run.store.runner_state(info)
-        run.method = load_method(info.path / "method", run._factories())
+        _check_version(run.store, run_dir)
+        damaged: list[str] = []
+        while True:
+            info, bad = run.store.newest_good()
+            for b, why in bad:
+                damaged.append(b.path.name)
+                run._skip_damaged(b, why, info)
+            if info is None:
+                found = f" ({len(damaged)} damaged: {', '.join(damaged)})" if damaged else ""
+                raise ValueError(
+                    f"{str(run_dir)!r} has no good checkpoint to resume from{found}; start a new run"
+                )
+            try:
+                state = run.store.runner_state(info)
+                method = load_method(info.path / "method", run._factories())
+            except Exception as exc:  # damage the checksums cannot see (checkpoints before them)
+                damaged.append(info.path.name)
+                run._skip_damaged(info, f"{type(exc).__name__}: {exc}".splitlines()[0], None)
+                continue
+            break
+        run.method = method
         run.meter.load_state_dict(state["meter"])
         run.episodes = int(state["episodes"])
         run.recent_returns.extend(state["recent_returns"])
         run.n_evals = int(state["n_evals"])
         run._stage = tuple(state["stage"])  # type: ignore[assignment]
-        dropped = MetricsLog.truncate_after(run_dir / "metrics.csv", info.step)
+        run._last_eval_step = int(state.get("last_eval_step", -1))
+        run._last_eval_wall = float(state.get("last_eval_wall", 0.0))
+        run._diverged_logged = int(state.get("diverged_logged", 0))
+        dropped = MetricsLog.truncate_after(
+            run_dir / "metrics.csv", info.step, state.get("metric_rows")
+        )
         run.resumed_from = {
             "checkpoint": info.path.name,
             "step": info.step,
             "global_step_loaded": int(run.method.global_step),
             "buffer_size": _buffer_size(run.method),
             "metric_rows_dropped": dropped,
+            "damaged": damaged,
         }
         history = read_json(run_dir / "run.json").get("resumes", []) if (run_dir / "run.json").is_file() else []
         run._resumes = [
             *history, dict(run.resumed_from, at=time.time(), machine=machine_info()["host"])
         ]
         return run
+
+    def _skip_damaged(self, info: Any, why: str, fallback: Any) -> None:
+        """Rename a damaged checkpoint aside and keep the one-line warning."""
+        try:
+            moved = self.store.quarantine(info)
+            where = f"moved to {moved.name}"
+        except OSError as exc:
+            where = f"left in place ({exc.strerror})"
+        then = f"resuming from {fallback.path.name}" if fallback is not None else "trying the previous one"
+        self.warnings.append(f"checkpoint {info.path.name} is damaged ({why}); {where}; {then}")
 
     # ------------------------------------------------------------------ clocks
     def train_wall_s(self) -> float:
@@ -307,14 +368,20 @@ class TrainingRun:
         elif etype == "episode":
             self.episodes += 1
             self.recent_returns.append(float(event.episode_return))
-            self._scalars(
-                {
-                    "charts/episode_return": event.episode_return,
-                    "charts/episode_length": event.episode_length,
-                    "charts/episode_terminated": float(event.terminated),
-                },
-                event.global_step,
-            )
+            scalars = {
+                "charts/episode_return": event.episode_return,
+                "charts/episode_length": event.episode_length,
+                "charts/episode_terminated": float(event.terminated),
+            }
+            diverged = int(getattr(self.method, "diverged_episodes", 0))
+            if diverged != self._diverged_logged:
+                scalars["charts/diverged_episodes"] = float(diverged)
+                self._diverged_logged = diverged
+                self._say(
+                    f"simulation diverged at step {event.global_step} ({diverged} so far): "
+                    "episode ended, environment rebuilt"
+                )
+            self._scalars(scalars, event.global_step)
         elif etype in ("stage_start", "stage_end"):
             self._stage = (event.stage, event.kind, event.level)
             key = "stage/start" if etype == "stage_start" else "stage/end"
@@ -362,6 +429,8 @@ class TrainingRun:
             self.periodic_eval()
         if reason == "stage_end" or step % tr.checkpoint_every_steps == 0:
             self.checkpoint(reason)
+            if step in self._episode_cuts:
+                method._obs = None  # as a resume from this checkpoint does (test hook)
 
     def _eval_env(self, level: int):
         if level not in self._eval_envs:
@@ -405,17 +474,27 @@ class TrainingRun:
             "stage": list(self._stage),
             "global_step": int(self.method.global_step),
             "buffer_size": _buffer_size(self.method),
+            "metric_rows": self._log.rows if self._log is not None else 0,
+            "last_eval_step": self._last_eval_step,
+            "last_eval_wall": self._last_eval_wall,
+            "diverged_logged": self._diverged_logged,
         }
 
     def checkpoint(self, reason: str) -> Path:
-        """Write an atomic checkpoint (method + runner state) and the stage timeline."""
+        """Write an atomic checkpoint (method + runner state) and the stage timeline.
+
+        The metrics log and TensorBoard are flushed and synced first, so that everything logged
+        up to the checkpoint is on disk before the checkpoint that a resume continues from."""
+        if self._log is not None:
+            self._log.sync()
+        if self._tb is not None:
+            self._tb.flush()
+            _fsync_tree(self.run_dir / "tb")
         state = self._runner_state()
         info = self.store.save(
             int(self.method.global_step), reason, lambda tmp: self.method.save(tmp / "method"), state
         )
         atomic_write_json(self.run_dir / "stage_timeline.json", self.timeline())
-        if self._tb is not None:
-            self._tb.flush()
         return info.path
 
     def timeline(self) -> list[dict[str, Any]]:
@@ -443,11 +522,50 @@ class TrainingRun:
         """Train to the end (or to a stop signal); returns the run summary (``run.json``)."""
         from torch.utils.tensorboard import SummaryWriter
 
+        try:
+            return self._run(SummaryWriter, final_eval)
+        except OSError as exc:
+            if exc.errno not in DISK_ERRNOS:
+                raise
+            return self._fail(exc)
+
+    def _fail(self, exc: OSError) -> dict[str, Any]:
+        """The run folder could not be written: close what is open, keep the one-line message."""
+        for closer in (
+            getattr(self._view, "close", None), getattr(self._log, "close", None),
+            getattr(self._tb, "close", None), getattr(self.method, "close", None),
+        ):
+            try:
+                if closer is not None:
+                    closer()
+            except Exception:  # noqa: BLE001 - closing after a failed write; the failure is reported
+                pass
+        good, _ = self.store.newest_good()
+        kept = f"{good.path.name} (step {good.step})" if good is not None else "none"
+        step = int(self.method.global_step) if self.method is not None else 0
+        where = exc.filename or str(self.run_dir)
+        self.failure = (
+            f"could not write {where} at step {step}: {exc.strerror or exc}; the newest good "
+            f"checkpoint is {kept}; free space or fix permissions, then resume with: "
+            f"mlprl train --resume {self.run_dir}"
+        )
+        try:
+            info = self._write_run_json("failed")
+        except OSError:
+            info = self._run_info("failed")
+        return info
+
+    def _run(self, SummaryWriter: Any, final_eval: bool) -> dict[str, Any]:  # noqa: N803
         resume_step = int(self.method.global_step)
         self._log = MetricsLog(self.run_dir / "metrics.csv")
+        resumed = self.resumed_from is not None
         self._tb = SummaryWriter(
-            log_dir=str(self.run_dir / "tb"), purge_step=resume_step + 1 if resume_step else None
+            log_dir=str(self.run_dir / "tb"), purge_step=resume_step if resumed else None
         )
+        if resumed:  # the purge dropped the checkpoint step's own rows too: log them again
+            for r in read_metrics(self.run_dir / "metrics.csv"):
+                if r["step"] == resume_step:
+                    self._tb.add_scalar(r["key"], r["value"], r["step"])
         self._total, self._by_time = self._plan_totals()
         self._last_log_step = resume_step
         self._steps_at_seg = resume_step
@@ -497,8 +615,16 @@ class TrainingRun:
         return self._write_run_json(status)
 
     def _write_run_json(self, status: str) -> dict[str, Any]:
+        info = self._run_info(status)
+        atomic_write_json(self.run_dir / "run.json", info)
+        return info
+
+    def _run_info(self, status: str) -> dict[str, Any]:
         path = self.run_dir / "run.json"
-        old = read_json(path) if path.is_file() else {}
+        try:
+            old = read_json(path) if path.is_file() else {}
+        except (OSError, ValueError):
+            old = {}
         info = {
             "name": self.run_dir.name,
             "status": status,
@@ -520,7 +646,8 @@ class TrainingRun:
             "stage_timeline": self.timeline() if self.method is not None else [],
             "resumes": self._resumes if self._resumes is not None else old.get("resumes", []),
         }
-        atomic_write_json(path, info)
+        if self.failure is not None:
+            info["failure"] = self.failure
         return info
 
     def cost_split(self) -> list[dict[str, Any]]:
@@ -546,6 +673,43 @@ class TrainingRun:
                 }
             )
         return out
+
+
+def _episode_cuts() -> frozenset[int]:
+    text = os.environ.get(EPISODE_CUTS_ENV, "").strip()
+    return frozenset(int(t) for t in text.split(",") if t.strip()) if text else frozenset()
+
+
+def _fsync_tree(folder: Path) -> None:
+    """fsync every file under ``folder`` (TensorBoard's event files before a checkpoint)."""
+    if not folder.is_dir():
+        return
+    for path in folder.rglob("*"):
+        if path.is_file():
+            fd = os.open(path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+
+
+def _check_version(store: CheckpointStore, run_dir: Path) -> None:
+    """Refuse a run folder whose newest checkpoint was written by a newer method API."""
+    from mlprl.rl.method import API_VERSION
+
+    infos = store.list()
+    if not infos:
+        return
+    manifest = infos[-1].path / "method" / "manifest.json"
+    try:
+        version = read_json(manifest).get("api_version")
+    except (OSError, ValueError, AttributeError):
+        return  # damaged: the integrity check reports it
+    if isinstance(version, int) and version > API_VERSION:
+        raise ValueError(
+            f"{str(run_dir)!r} was written by a newer mlprl (checkpoint API version {version}); "
+            f"this version reads API versions up to {API_VERSION}"
+        )
 
 
 def _buffer_size(method: Any) -> int | None:

@@ -9,14 +9,24 @@ Layout of a checkpoint folder::
 :func:`write_checkpoint` writes everything into a temporary sibling folder and renames it onto
 the target (an existing target is first moved aside and removed after the rename), so a reader
 never sees a half-written checkpoint. No Python object is pickled.
+
+Integrity. The manifest lists the sha256 of every other file (``checksums``); :func:`verify_checkpoint`
+recomputes them and raises :class:`DamagedCheckpoint` naming the first file that is missing, cut
+short or altered (and for an unreadable or missing manifest). Checkpoints written before checksums
+existed (no ``checksums`` key) are accepted as they are.
+
+Test hook. ``MLPRL_CHECKPOINT_FILE_DELAY_S`` (seconds, default 0) sleeps before each file is
+written, so that a soak test (``mlprl bench soak``) lands kills inside checkpoint writes often.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -25,6 +35,41 @@ import numpy as np
 import torch
 
 MANIFEST = "manifest.json"
+CHECKSUMS = "checksums"
+"""Manifest key: ``{file name: sha256 hex}`` of every other file of the checkpoint."""
+DELAY_ENV = "MLPRL_CHECKPOINT_FILE_DELAY_S"
+"""Environment variable: seconds to sleep before each checkpoint file is written (tests only)."""
+
+
+class DamagedCheckpoint(ValueError):
+    """A checkpoint folder is incomplete or altered (missing file, bad checksum, bad manifest)."""
+
+
+def write_delay() -> None:
+    """Sleep ``$MLPRL_CHECKPOINT_FILE_DELAY_S`` seconds (the soak test's slow-write option)."""
+    try:
+        delay = float(os.environ.get(DELAY_ENV, "0") or 0)
+    except ValueError:
+        delay = 0.0
+    if delay > 0:
+        time.sleep(delay)
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def write_checkpoint(
@@ -39,12 +84,25 @@ def write_checkpoint(
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
     try:
+        files: list[Path] = []
         for name, state in (tensors or {}).items():
+            write_delay()
             torch.save(dict(state), tmp / f"{name}.pt")
+            files.append(tmp / f"{name}.pt")
         for name, group in (arrays or {}).items():
+            write_delay()
             np.savez(tmp / f"{name}.npz", **{k: np.asarray(v) for k, v in group.items()})
+            files.append(tmp / f"{name}.npz")
+        for path in files:
+            _fsync_file(path)
+        manifest = dict(manifest)
+        manifest[CHECKSUMS] = {p.name: sha256_file(p) for p in files}
         text = json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False)
-        (tmp / MANIFEST).write_text(text)
+        write_delay()
+        with open(tmp / MANIFEST, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
         old = None
         if target.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
@@ -62,8 +120,35 @@ def read_manifest(directory: str | Path) -> dict[str, Any]:
     """The manifest of a checkpoint folder."""
     path = Path(directory) / MANIFEST
     if not path.is_file():
-        raise ValueError(f"directory {str(directory)!r} is not a checkpoint: no {MANIFEST}")
-    return json.loads(path.read_text())
+        raise DamagedCheckpoint(f"directory {str(directory)!r} is not a checkpoint: no {MANIFEST}")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DamagedCheckpoint(f"{path} is not valid JSON ({exc})") from None
+    if not isinstance(manifest, dict):
+        raise DamagedCheckpoint(f"{path} does not hold a JSON object")
+    return manifest
+
+
+def verify_checkpoint(directory: str | Path) -> dict[str, Any]:
+    """Check a checkpoint folder against its manifest's checksums; returns the manifest.
+
+    Raises :class:`DamagedCheckpoint` (one line naming the file) if the manifest is missing or
+    unreadable, or a listed file is missing or its sha256 differs. A manifest without checksums
+    (written before they existed) passes unchecked."""
+    manifest = read_manifest(directory)
+    sums = manifest.get(CHECKSUMS)
+    if sums is None:
+        return manifest
+    if not isinstance(sums, dict):
+        raise DamagedCheckpoint(f"{Path(directory) / MANIFEST}: {CHECKSUMS!r} is not a mapping")
+    for name, expected in sorted(sums.items()):
+        path = Path(directory) / name
+        if not path.is_file():
+            raise DamagedCheckpoint(f"{path} is missing")
+        if sha256_file(path) != expected:
+            raise DamagedCheckpoint(f"{path} does not match its sha256 in {MANIFEST}")
+    return manifest
 
 
 def read_tensors(directory: str | Path, name: str) -> dict[str, Any]:

@@ -90,6 +90,8 @@ class StagedSACTrainer(Method):
         self._env: gym.Env | RemoteEnv | None = env
         self._env_level: int | None = level0
         self.dropped_episodes = 0
+        self.diverged_episodes = 0
+        """Episodes ended by a diverged simulation (``info["diverged"]``)."""
         """Episodes lost with a worker that died or hung (async rollout)."""
         self._restarts_before = 0
         self.learner = self._make_learner()
@@ -300,6 +302,16 @@ class StagedSACTrainer(Method):
         self._train_wall_s += dt
         self.stage_timeline[-1]["wall_s"] += dt
 
+    def _diverged_step(self, next_flat: np.ndarray, reward: float) -> tuple[bool, np.ndarray, float]:
+        """The simulation diverged in this step (``info["diverged"]``): the episode ends
+        (stored as terminal, so the transition is never bootstrapped from the broken state),
+        non-finite entries of the stored observation and reward become 0, the environment is
+        rebuilt for the next episode, and ``diverged_episodes`` counts it."""
+        self.diverged_episodes += 1
+        self._close_env()  # the next reset builds a fresh environment
+        next_flat = np.nan_to_num(next_flat, nan=0.0, posinf=0.0, neginf=0.0)
+        return True, next_flat, reward if np.isfinite(reward) else 0.0
+
     def _step_once(self, plan: StagePlan) -> None:
         t0 = time.perf_counter()
         entry = self.stage_timeline[-1]
@@ -334,6 +346,8 @@ class StagedSACTrainer(Method):
             next_obs, reward, terminated, truncated, info = env.step(action)
         next_flat = self.layout.flatten(next_obs)
         reward = float(reward)
+        if info.get("diverged"):
+            terminated, next_flat, reward = self._diverged_step(next_flat, reward)
         self.buffer.add(self._obs, action, reward, next_flat, bool(terminated))
         self.global_step += 1
         self.stage_step += 1
@@ -418,6 +432,7 @@ class StagedSACTrainer(Method):
                 "update_after": self._update_after,
                 "random_until": self._random_until,
                 "dropped_episodes": self.dropped_episodes,
+                "diverged_episodes": self.diverged_episodes,
             },
             "stage_plan": [asdict(p) for p in self._plan],
             "stage_timeline": self.stage_timeline,
@@ -476,6 +491,7 @@ class StagedSACTrainer(Method):
         self._update_after = int(c["update_after"])
         self._random_until = int(c["random_until"])
         self.dropped_episodes = int(c.get("dropped_episodes", 0))
+        self.diverged_episodes = int(c.get("diverged_episodes", 0))
         self.stage_timeline = list(manifest["stage_timeline"])
         self._plateau.load_state_dict(manifest["plateau"])
         self.rng = rng_from_json(manifest["rng"])
