@@ -126,3 +126,14 @@ def test_learner_threads_hold_after_numba_starts_its_pool() -> None:
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip().splitlines()[-1] == "1"
+
+
+def test_demo_rollout_is_async_only_with_two_cores_per_lane() -> None:
+    """auto: two lanes on 2 cores run serial (two jobs at once beat one overlapped job);
+    on 4 cores each lane gets a simulation worker; an explicit setting wins."""
+    from mlprl.experiments.demo import demo_rollout
+
+    demo = load_demo_variants(DEMO, [])[0][1]
+    assert demo_rollout(demo, 2, cores=2) == "serial"
+    assert demo_rollout(demo, 2, cores=4) == "async"
+    assert demo_rollout(demo.model_copy(update={"rollout": "async"}), 2, cores=2) == "async"

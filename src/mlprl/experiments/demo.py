@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import statistics
 import subprocess
@@ -93,6 +94,9 @@ class DemoSettings(BaseModel):
     on this machine (each one's ``set`` is applied to the demo file's experiment, not to the
     previous variant); the first that fits runs, and the report says which and why the others
     did not."""
+    rollout: Literal["auto", "serial", "async"] = "auto"
+    """Rollout of the learning jobs (``devices.rollout``): ``auto`` = ``async`` when the machine
+    has two cores per lane (simulation worker beside the learner), else ``serial``."""
     overrun: Literal["run", "error"] = "run"
     """When not even the last variant fits: ``run`` it anyway with ``min_train_s`` of training per
     method and say by how many minutes the demo exceeds ``minutes`` and why; ``error`` stops with
@@ -325,6 +329,20 @@ def _fixed_and_lanes(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str,
     return fixed, lanes, per_lane, suite_s
 
 
+def demo_rollout(demo: DemoSettings, n_lanes: int, cores: int | None = None) -> str:
+    """``async`` when every lane can have two cores (its simulation worker and its learner),
+    else ``serial``. On 2 cores two serial lanes beat one async lane: overlapping simulation and
+    learning gains at most 2x per job, running two jobs at once gains 2x in total."""
+    if demo.rollout != "auto":
+        return demo.rollout
+    if cores is None:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # pragma: no cover - not Linux
+            cores = os.cpu_count() or 1
+    return "async" if cores >= 2 * n_lanes else "serial"
+
+
 def minutes_needed(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) -> float:
     """Smallest ``minutes`` whose plan gives each learning method ``min_train_s`` of training."""
     _, _, per_lane, _ = _fixed_and_lanes(demo, cfg, costs)
@@ -360,11 +378,16 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
     if n_levels > 1 and resid_s <= 0:
         raise ConfigError("demo.base_share + demo.filter_share * (levels - 1) must be < 1")
     level_seconds = [base_s] + [resid_s] * (n_levels - 1) if n_levels > 1 else [train_s]
+    rollout = demo_rollout(demo, len(lanes))
+
+    def per_step(t_sim: float) -> float:  # async: simulation and updates overlap
+        return max(t_sim, t_upd) if rollout == "async" else t_sim + t_upd
+
     est_steps = {
-        "progressive": base_s / (levels[0]["step_s"] + t_upd)
-        + sum((filt_s + resid_s) / (levels[k]["step_s"] + t_upd) for k in range(1, n_levels)),
-        "sac": train_s / (t_fine + t_upd),
-        "sac-mr": sum(train_s / n_levels / (lv["step_s"] + t_upd) for lv in levels),
+        "progressive": base_s / per_step(levels[0]["step_s"])
+        + sum((filt_s + resid_s) / per_step(levels[k]["step_s"]) for k in range(1, n_levels)),
+        "sac": train_s / per_step(t_fine),
+        "sac-mr": sum(train_s / n_levels / per_step(lv["step_s"]) for lv in levels),
     }
     eval_every = {
         m: max(50, int(round(est_steps[m] / demo.periodic_evals, -1))) for m in est_steps
@@ -397,6 +420,8 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
             data["train"]["checkpoint_every_steps"] = eval_every[m]
         data["devices"]["sim_threads"] = 1
         data["devices"]["learner_threads"] = 1
+        if m != "pid":
+            data["devices"]["rollout"] = rollout
         configs[m] = build_config(data, where=f"demo plan ({m})")
     return {
         "minutes": demo.minutes,
@@ -407,6 +432,7 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
         "predicted_steps": {m: est_steps[m] for m in demo.methods if m in est_steps},
         "predicted_fixed_s": fixed,
         "lanes": lanes,
+        "rollout": rollout,
         "suite_eval_s": suite_s,
         "costs": costs,
         "configs": configs,
@@ -608,8 +634,11 @@ def run_demo(
         + " at the coarsest level"
         + (f", {plan['progressive_filter_seconds']:.0f} s per filter stage, "
            f"{plan['progressive_level_seconds'][-1]:.0f} s per residual stage" if len(lv) > 1 else ""),
-        f"Jobs ran as {len(plan['lanes'])} concurrent process(es) with one thread each: lanes "
-        + "; ".join(" then ".join(lane) for lane in plan["lanes"]),
+        f"Jobs ran as {len(plan['lanes'])} concurrent process(es) with one thread each "
+        f"({plan['rollout']} rollout"
+        + (": each learner's simulation in a worker process beside it" if plan["rollout"] == "async"
+           else ": simulation and updates alternate in each process")
+        + "): lanes " + "; ".join(" then ".join(lane) for lane in plan["lanes"]),
         "Measured before training: "
         + ", ".join(f"L{x['level']} {1e3 * x['step_s']:.3g} ms/control step" for x in lv)
         + f"; learner step (action, replay insertion, SAC update) {1e3 * costs['update_s']:.3g} ms "
