@@ -4,7 +4,7 @@ Every mlprl environment returns a ``Dict(proprio=Box, task=Box)`` observation of
 ``proprio`` is the resolution-relevant proprioceptive observation o_t, ``task`` the
 resolution-irrelevant part s^i_t (goal, integral error, previous action, ...).
 :class:`HistoryWindow` turns ``proprio`` into the sliding window s^p_t = (o_{t-l+1}, ..., o_t) used
-by the multi-level method (DESIGN.md section 1; l = 8 in the paper).
+by the multi-level method (Wu et al., ICRA 2024; l = 8 in the paper; docs/method.md).
 """
 
 from __future__ import annotations
