@@ -241,6 +241,16 @@ class ProgressiveSettings(ConfigSection):
     """Adam step size of each residual module; null = sac.learning_rate (critic and alpha keep sac.learning_rate)."""
     stage_gate_episodes: int = Field(0, ge=0, le=1000)
     """Stage gate: deterministic episodes comparing the policy with and without each filter / residual stage's new module at its end; a module that lowers the mean return is dropped (not in the paper; 0 = off)."""
+    residual_input: Literal["filter_residual", "window"] = "filter_residual"
+    """What each residual module sees besides s^i: what the filter below removed (the paper's eq. 9) or the window at its own level (the raw window at the finest level)."""
+    residual_bound: float | None = Field(None, gt=0.0, le=100.0)
+    """Bound of each residual module's pre-squash mean offset, in units of the base module's std at that state (offset = bound * std_base * tanh(m)); null = unbounded (the paper)."""
+    residual_bc_weight: float = Field(0.0, ge=0.0, le=1e6)
+    """Weight of the residual stage's pull towards the frozen base: weight * mean|Q| * mean squared offset in base stds, added to the actor loss (TD3+BC's normalisation; 0 = off, the paper)."""
+    residual_data_warmup: float = Field(0.0, ge=0.0, lt=1.0)
+    """Share of each residual stage's steps that only collects data with the frozen policy before any update (WSRL warm-up; 0 = off); the critic burn-in follows."""
+    residual_train_alpha: bool = True
+    """Tune the entropy coefficient in residual stages (the paper); false keeps the base stage's value."""
     critic_input: Literal["filtered", "raw"] = "filtered"
     """What the critic sees: the fully filtered state (the paper) or the raw window."""
     plateau: PlateauSettings = Field(default_factory=PlateauSettings)
@@ -533,9 +543,14 @@ def build_config(data: Any, overrides: list[str] | None = None, where: str = "co
 def load_config(path: str | Path, overrides: list[str] | None = None) -> ExperimentConfig:
     """Read a YAML config file, apply overrides and validate it."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config file {str(path)!r} is a directory, not a YAML file")
     if not path.is_file():
         raise ConfigError(f"config file {str(path)!r} does not exist")
-    return build_config(parse_yaml(path.read_text(), str(path)), overrides, where=str(path))
+    data = parse_yaml(path.read_text(), str(path))
+    if data is None:
+        raise ConfigError(f"config file {str(path)!r} is empty (give at least method: and env:)")
+    return build_config(data, overrides, where=str(path))
 
 
 def dump_config(config: ExperimentConfig) -> str:

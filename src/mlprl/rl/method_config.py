@@ -137,6 +137,18 @@ class PIDConfig:
         object.__setattr__(self, "tuning_goals_rad", tuple(float(g) for g in self.tuning_goals_rad))
 
 
+LEGACY_RESIDUAL_OPTIONS: dict[str, Any] = {
+    "residual_input": "filter_residual",
+    "residual_bound": None,
+    "residual_bc_weight": 0.0,
+    "residual_data_warmup": 0.0,
+    "residual_train_alpha": True,
+}
+"""The residual-stage options' values before they existed (Algorithm 1 as published): what
+:meth:`MethodConfig.from_dict` fills in for a manifest that lacks them, so that an old run loads
+and continues exactly as it was trained, whatever the current defaults are."""
+
+
 @dataclass(frozen=True)
 class MethodConfig:
     """Everything :func:`make_method` needs besides the environments."""
@@ -184,6 +196,27 @@ class MethodConfig:
     that lowers the mean return is dropped: a filter bypassed, a residual module reset to its
     no-op start). Not in the paper; 0 = off. Its simulation cost counts as training time.
     Allowed: >= 0."""
+    residual_input: Literal["filter_residual", "window"] = "filter_residual"
+    """What each residual module sees besides s^i: ``filter_residual`` = what the filter below it
+    removed, hats[k] - hats[k-1] (the paper's eq. 9), or ``window`` = the window at its own level
+    hats[k] (at the finest level: the raw window), so that it can condition on the state."""
+    residual_bound: float | None = None
+    """Bounded residual anchored to the base: the residual module's pre-squash mean offset is
+    ``residual_bound * std_base(s) * tanh(m(s))`` (at most this many of the base's own standard
+    deviations) instead of the unbounded ``m(s)``; the policy stays one Gaussian and one tanh,
+    so log pi stays exact. None = unbounded (the paper). Allowed: > 0 or None."""
+    residual_bc_weight: float = 0.0
+    """Weight of the pull of each residual module towards the frozen base (behaviour cloning
+    towards it): ``residual_bc_weight * mean|Q| * mean(sum_d (offset_d / std_base_d)^2)`` is added
+    to the actor loss of a residual stage, with ``mean|Q|`` the batch's critic scale at the base
+    actions (TD3+BC's normalisation, Fujimoto & Gu 2021). 0 = off (the paper). Allowed: >= 0."""
+    residual_data_warmup: float = 0.0
+    """Share of each residual stage's step budget that only collects data with the frozen
+    policy, before any update (WSRL's warm-up, Zhou et al. 2024); the critic burn-in
+    (``residual_critic_warmup``, counted from the stage start) follows. 0 = off. Allowed: [0, 1)."""
+    residual_train_alpha: bool = True
+    """Tune the entropy coefficient in residual stages (the paper); False keeps it at the value
+    the base stage left."""
     critic_input: Literal["filtered", "raw"] = "filtered"
     """What the critic's state input is: the fully filtered state s^1 = F(...F(s^p)) + s^i (the
     paper) or the raw window + s^i. See docs/method.md."""
@@ -260,6 +293,31 @@ class MethodConfig:
             self.residual_init_log_std,
         )
         require(
+            self.residual_input in ("filter_residual", "window"),
+            "MethodConfig.residual_input",
+            "'filter_residual' or 'window'",
+            self.residual_input,
+        )
+        require(
+            self.residual_bound is None
+            or (math.isfinite(self.residual_bound) and self.residual_bound > 0),
+            "MethodConfig.residual_bound",
+            "> 0 or None",
+            self.residual_bound,
+        )
+        require(
+            math.isfinite(self.residual_bc_weight) and self.residual_bc_weight >= 0,
+            "MethodConfig.residual_bc_weight",
+            ">= 0",
+            self.residual_bc_weight,
+        )
+        require(
+            0.0 <= self.residual_data_warmup < 1.0,
+            "MethodConfig.residual_data_warmup",
+            "[0, 1)",
+            self.residual_data_warmup,
+        )
+        require(
             self.critic_input in ("filtered", "raw"),
             "MethodConfig.critic_input",
             "'filtered' or 'raw'",
@@ -278,6 +336,8 @@ class MethodConfig:
     def from_dict(cls, data: dict[str, Any]) -> MethodConfig:
         """Inverse of :meth:`to_dict`."""
         data = dict(data)
+        for key, value in LEGACY_RESIDUAL_OPTIONS.items():
+            data.setdefault(key, value)  # a checkpoint written before the option: old behaviour
         data["sac"] = SACConfig.from_dict(data["sac"])
         f = dict(data.get("filter") or {})
         if "hidden_sizes" in f:

@@ -57,6 +57,11 @@ class MultiLevelPolicy(nn.Module):
         filter_hidden_sizes: each filter's encoder hidden widths.
         residual_init_log_std: initial log std of a residual module (mean starts at 0).
         fast: fused forwards (see :mod:`mlprl.rl.actor`); the same values.
+        residual_input: what a residual module sees besides s^i: ``"filter_residual"``
+            (``hats[k] - hats[k-1]``, the paper) or ``"window"`` (``hats[k]``).
+        residual_bound: None (the paper: a residual module's mean ``m`` is added as is) or
+            beta > 0: the added mean is ``beta * std_0 * tanh(m)``, with ``std_0`` the base
+            module's std at that state (a residual bounded to beta of the base's own std).
     """
 
     def __init__(
@@ -70,6 +75,8 @@ class MultiLevelPolicy(nn.Module):
         filter_hidden_sizes: Sequence[int] = (64,),
         residual_init_log_std: float = -5.0,
         fast: bool = True,
+        residual_input: str = "filter_residual",
+        residual_bound: float | None = None,
     ) -> None:
         super().__init__()
         if n_levels < 1:
@@ -79,6 +86,14 @@ class MultiLevelPolicy(nn.Module):
                 f"residual_init_log_std must be in log_std_bounds {log_std_bounds},"
                 f" got {residual_init_log_std}"
             )
+        if residual_input not in ("filter_residual", "window"):
+            raise ValueError(
+                f"residual_input must be 'filter_residual' or 'window', got {residual_input!r}"
+            )
+        if residual_bound is not None and not residual_bound > 0:
+            raise ValueError(f"residual_bound must be > 0 or None, got {residual_bound}")
+        self.residual_input = residual_input
+        self.residual_bound = None if residual_bound is None else float(residual_bound)
         self.layout = layout
         self.action_dim = int(action_dim)
         self.n_levels = int(n_levels)
@@ -171,19 +186,41 @@ class MultiLevelPolicy(nn.Module):
             raise ValueError(
                 f"need 0 <= n_residuals ({r}) <= n_filters ({f}) <= {self.n_levels - 1}"
             )
+        mean, log_std, offsets, log_stds = self._module_params(obs, f, r)
+        if r == 0:
+            return mean, log_std
+        for m_k in offsets:
+            mean = mean + m_k
+        log_vars = [2.0 * log_std, *(2.0 * ls_k for ls_k in log_stds)]
+        return mean, 0.5 * torch.logsumexp(torch.stack(log_vars), dim=0)
+
+    def _module_params(
+        self, obs: torch.Tensor, f: int, r: int
+    ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor], list[torch.Tensor]]:
+        """Base ``(mean, log_std)`` and, per residual module 1..r, its added mean (bounded when
+        ``residual_bound`` is set) and its log std."""
         _, task = self._split(obs)
         hats = self.windows(obs, f)
         mean, log_std = self.base.gaussian_params(torch.cat((hats[0], task), -1))
-        if r == 0:
-            return mean, log_std
-        log_vars = [2.0 * log_std]
+        offsets, log_stds = [], []
         for k in range(1, r + 1):
-            m_k, ls_k = self.residuals[k - 1].gaussian_params(
-                torch.cat((hats[k] - hats[k - 1], task), -1)
-            )
-            mean = mean + m_k
-            log_vars.append(2.0 * ls_k)
-        return mean, 0.5 * torch.logsumexp(torch.stack(log_vars), dim=0)
+            seen = hats[k] - hats[k - 1] if self.residual_input == "filter_residual" else hats[k]
+            m_k, ls_k = self.residuals[k - 1].gaussian_params(torch.cat((seen, task), -1))
+            if self.residual_bound is not None:
+                m_k = self.residual_bound * log_std.detach().exp() * torch.tanh(m_k)
+            offsets.append(m_k)
+            log_stds.append(ls_k)
+        return mean, log_std, offsets, log_stds
+
+    def residual_offset(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The active residual modules' total pre-squash mean offset from the base's mean and the
+        base's std, both (B, A): the quantities of the residual stage's pull towards the base."""
+        f, r = self.active
+        mean, log_std, offsets, _ = self._module_params(obs, f, r)
+        total = torch.zeros_like(mean)
+        for m_k in offsets:
+            total = total + m_k
+        return total, log_std.exp()
 
     # ------------------------------------------------------------------ actor interface
     def sample(

@@ -29,6 +29,7 @@ making the base policy act well.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -83,6 +84,8 @@ class ProgressiveSAC(StagedSACTrainer):
                 c.filter.bottleneck_dim,
                 c.filter.hidden_sizes,
                 c.residual_init_log_std,
+                residual_input=c.residual_input,
+                residual_bound=c.residual_bound,
             )
         policy = self.policy
         critic_fn = None
@@ -124,6 +127,17 @@ class ProgressiveSAC(StagedSACTrainer):
                 for group in self.learner.actor_optimizer.param_groups:
                     group["lr"] = self.config.residual_learning_rate
 
+    def _prepare_stage_counters(self, plan: StagePlan) -> None:
+        super()._prepare_stage_counters(plan)
+        share = self.config.residual_data_warmup
+        if plan.kind == "residual" and share > 0.0:
+            # data-only warm-up (WSRL): no update of any kind until the frozen policy has added
+            # this many transitions of the new level (capped at the buffer's capacity)
+            n = math.ceil(share * plan.steps)
+            self._update_after = max(
+                self._update_after, min(self.buffer.size + n, self.buffer.capacity)
+            )
+
     def _in_critic_warmup(self, plan: StagePlan) -> bool:
         """True while a residual stage is in its critic-only share (``residual_critic_warmup``)."""
         share = self.config.residual_critic_warmup
@@ -137,6 +151,13 @@ class ProgressiveSAC(StagedSACTrainer):
     def _update_kwargs(self, plan: StagePlan) -> dict[str, Any]:
         if self._in_critic_warmup(plan):
             return {"train_actor": False, "train_alpha": False}
+        if plan.kind == "residual":
+            kwargs: dict[str, Any] = {}
+            if not self.config.residual_train_alpha:
+                kwargs["train_alpha"] = False
+            if self.config.residual_bc_weight > 0.0:
+                kwargs["extra_actor_loss"] = self._residual_bc_loss
+            return kwargs
         if plan.kind != "filter":
             return {}
         f = self.config.filter
@@ -146,6 +167,19 @@ class ProgressiveSAC(StagedSACTrainer):
             return f.loss_weight * policy.filter_loss(obs, f.level_gamma)
 
         return {"train_critic": False, "train_alpha": False, "extra_actor_loss": extra}
+
+    def _residual_bc_loss(self, obs: torch.Tensor) -> torch.Tensor:
+        """``residual_bc_weight * mean|Q| * mean_b sum_d (offset_d / std_base_d)^2``: the pull of
+        the residual modules towards the frozen base (behaviour cloning towards it), scaled by
+        the critic's magnitude at the base's actions as TD3+BC normalises its Q term, so that
+        the weight does not depend on the reward's scale."""
+        offset, std = self.policy.residual_offset(obs)
+        with torch.no_grad():
+            base_action = self.policy.deterministic(obs, n_residuals=0)
+            c_obs = obs if self.learner.critic_obs_fn is None else self.learner.critic_obs_fn(obs)
+            q_scale = self.learner.critic(c_obs, base_action).min(0).values.abs().mean()
+        penalty = (offset / std).square().sum(-1).mean()
+        return self.config.residual_bc_weight * q_scale * penalty
 
     # ------------------------------------------------------------------ stage gate
     def _stage_end_note(self, plan: StagePlan) -> str | None:
