@@ -19,13 +19,26 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-bench_app = typer.Typer(help="Benchmarks: LBM kernels, SAC updates, environment step costs.")
+bench_app = typer.Typer(
+    help="Benchmarks: LBM kernels, SAC updates, environment step costs, the kill-and-resume soak."
+)
 app.add_typer(bench_app, name="bench")
 
 
 class Device(StrEnum):
     cpu = "cpu"
     cuda = "cuda"
+
+
+EXIT_USAGE = 2
+"""Exit code of a user mistake (bad config, CLI argument or run folder): one line, no traceback."""
+EXIT_WRITE_FAILED = 3
+"""Exit code of a run stopped because its folder could not be written (disk full, read-only)."""
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception's message on one line (YAML and pydantic messages span several)."""
+    return " ".join(str(exc).split())
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -101,9 +114,15 @@ def train(
             cfg = load_config(config, overrides)
             run = TrainingRun.create(cfg, out, quiet=quiet)
     except _user_errors() as exc:
-        fail(str(exc))
+        fail(one_line(exc))
+    except OSError as exc:  # the output folder cannot be written (full, read-only)
+        fail(f"cannot write {exc.filename or out}: {exc.strerror or exc}", EXIT_WRITE_FAILED)
+    for line in run.warnings:
+        typer.secho(f"warning: {line}", err=True, fg=typer.colors.YELLOW)
     typer.echo(f"run folder: {run.run_dir}")
     info = run.run(final_eval=not no_final_eval)
+    if info["status"] == "failed":
+        fail(run.failure or "the run folder could not be written", EXIT_WRITE_FAILED)
     typer.echo(
         f"{info['status']}: {info['global_step']} steps, {info['train_wall_s']:.1f} s training, "
         f"{info['lattice_updates']:.3e} lattice updates -> {run.run_dir}"
@@ -131,7 +150,7 @@ def evaluate(
     try:
         result, path = evaluate_run_dir(run_dir, checkpoint, level, tasks, not no_variants)
     except _user_errors() as exc:
-        fail(str(exc))
+        fail(one_line(exc))
     if as_json:
         typer.echo(json.dumps(result))
         return
@@ -167,7 +186,7 @@ def report(
     try:
         path = write_report(run_dirs, out, snapshot_task=None if no_snapshot else snapshot_task)
     except _user_errors() as exc:
-        fail(str(exc))
+        fail(one_line(exc))
     typer.echo(f"written: {path}")
 
 
@@ -189,7 +208,7 @@ def render(
     try:
         path, summary = render_run(run_dir, task, out, level, checkpoint, fps, every)
     except _user_errors() as exc:
-        fail(str(exc))
+        fail(one_line(exc))
     typer.echo(f"written: {path} ({summary})")
 
 
@@ -216,7 +235,7 @@ def demo(
     try:
         path = run_demo(out, runs, minutes, config, overrides, quiet, dry_run)
     except _user_errors() as exc:
-        fail(str(exc))
+        fail(one_line(exc))
     typer.echo(f"written: {path}")
 
 
@@ -293,6 +312,39 @@ def bench_train(
     except (ValueError, RuntimeError, ConfigError) as exc:
         fail(str(exc))
     emit(result, as_json, "training control steps per second")
+
+
+@bench_app.command("soak")
+def bench_soak(
+    config: str = typer.Argument(..., help="YAML config of the run to soak (e.g. configs/jfc-tiny.yaml)."),
+    overrides: list[str] = typer.Option([], "--set", help="Override a config field (as in train)."),  # noqa: B008
+    kills: int = typer.Option(20, "--kills", min=1, max=1000, help="SIGKILLs at random instants."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the kill instants."),
+    delay: float = typer.Option(
+        0.2, "--delay", min=0.0, max=10.0,
+        help="Seconds slept before each checkpoint file is written (makes kills inside writes likely).",
+    ),
+    out: str = typer.Option("soak", "--out", help="Fresh folder for the runs and summary.json/.md."),
+    timeout: float = typer.Option(1800.0, "--timeout", min=10.0, help="Seconds allowed per child process."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
+) -> None:
+    """Kill a real training run at random instants, resume it each time, check it (docs/reliability.md)."""
+    from mlprl.bench.soak import run_soak
+
+    try:
+        summary = run_soak(config, overrides, kills, seed, out, delay, timeout, quiet=as_json)
+    except _user_errors() as exc:
+        fail(one_line(exc))
+    except RuntimeError as exc:
+        fail(one_line(exc), 1)
+    if as_json:
+        typer.echo(json.dumps(summary, default=str))
+    else:
+        from pathlib import Path
+
+        typer.echo((Path(out) / "summary.md").read_text(), nl=False)
+    if not summary["passed"]:
+        raise typer.Exit(1)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -262,8 +262,7 @@ class TrainingRun:
         from mlprl.rl.api import load_method
 
         run_dir = Path(run_dir)
-        if not (run_dir / "config.yaml").is_file():
-            raise ValueError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+        _check_run_dir(run_dir)
         config = load_config(run_dir / "config.yaml")
         apply_devices(config)
         run = cls(run_dir, config, quiet)
@@ -675,6 +674,13 @@ class TrainingRun:
         return out
 
 
+def _check_run_dir(run_dir: Path) -> None:
+    if not run_dir.is_dir():
+        raise ValueError(f"run folder {str(run_dir)!r} does not exist")
+    if not (run_dir / "config.yaml").is_file():
+        raise ValueError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+
+
 def _episode_cuts() -> frozenset[int]:
     text = os.environ.get(EPISODE_CUTS_ENV, "").strip()
     return frozenset(int(t) for t in text.split(",") if t.strip()) if text else frozenset()
@@ -804,8 +810,7 @@ def open_run_checkpoint(run_dir: str | Path, checkpoint: str | None = None) -> t
     from mlprl.rl.api import load_method
 
     run_dir = Path(run_dir)
-    if not (run_dir / "config.yaml").is_file():
-        raise ValueError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
+    _check_run_dir(run_dir)
     config = load_config(run_dir / "config.yaml")
     apply_devices(config)
     run = TrainingRun(run_dir, config, quiet=True)
