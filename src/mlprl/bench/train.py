@@ -3,7 +3,7 @@ environment in the learner's process (``serial``) and in a worker process beside
 
 The run is plain SAC at one ladder level of a config (default ``configs/jfc-cpu.yaml``), one
 update per control step (UTD 1, the config's batch and network sizes). Each sample trains a
-fresh method for ``learning_starts`` random steps (not timed) and then ``steps`` timed control
+fresh method for 64 random steps (not timed) and then ``steps`` timed control
 steps; the modes alternate sample by sample so that other load on the machine hits both alike,
 and the figure per mode is the median over samples. The ratio async / serial is the speed-up of
 overlapping simulation with learning; on 2 cores the ideal is
@@ -19,6 +19,8 @@ from pathlib import Path
 from typing import Any
 
 MODES = ("serial", "async")
+WARMUP_STEPS = 64
+"""Untimed random-action steps that start each sample."""
 
 
 def _config(config: str | Path, level: int, steps: int, mode: str, threads: int, seed: int):
@@ -36,7 +38,7 @@ def _config(config: str | Path, level: int, steps: int, mode: str, threads: int,
     ]
     cfg = load_config(config, overrides)
     data = cfg.model_dump(mode="json")
-    warm = max(cfg.sac.batch_size, min(cfg.sac.learning_starts, 4 * cfg.sac.batch_size))
+    warm = WARMUP_STEPS  # random steps before the timed ones (batches sample with replacement)
     data["sac"]["learning_starts"] = warm
     data["schedule"].update(sac_steps=warm + steps, wall_budget_s=None, sac_seconds=None,
                             level_seconds=None, filter_seconds=None)
