@@ -222,3 +222,48 @@ def test_sigkilled_async_run_resumes_and_continues_its_step_count(tmp_path: Path
     rows = read_metrics(run / "metrics.csv", ["charts/episode_return"])
     steps = [r["step"] for r in rows]
     assert steps == sorted(steps) and len(set(steps)) == len(steps)
+
+
+def test_async_diverged_simulation_rebuilds_the_workers_env(tmp_path: Path) -> None:
+    """A divergence in the worker's environment (jet speed blown up at step 6 of the first
+    env, as in tests/test_divergence.py) ends that episode as terminal; the worker then builds a
+    fresh environment, so exactly one episode diverges and training reaches its budget."""
+    import dataclasses as dc
+
+    import gymnasium as gym
+    import numpy as np
+
+    def factory():
+        from mlprl.envs.jfc.env import JetFlowControlEnv
+        from mlprl.envs.wrappers import HistoryWindow
+
+        class Blowup(gym.Wrapper):
+            steps = 0
+
+            def step(self, action):
+                self.steps += 1
+                if self.steps >= 6:
+                    base = self.env.unwrapped
+                    base.params = dc.replace(base.params, jet_speed_max_m_s=2000.0)
+                    action = np.array([action[0], 1.0], dtype=np.float32)
+                return self.env.step(action)
+
+        env = HistoryWindow(gym.wrappers.TimeLimit(JetFlowControlEnv(ladder="tiny", level=0),
+                                                   max_episode_steps=15), length=4)
+        if os.getpid() == main_pid or marker.exists():  # only the worker's first env blows up
+            return env
+        marker.write_text("built")
+        return Blowup(env)
+
+    main_pid, marker = os.getpid(), tmp_path / "sabotaged"
+    sac = SACConfig(batch_size=8, hidden_sizes=(8, 8), learning_starts=10, buffer_size=500, seed=3)
+    method = make_method("sac", [factory], MethodConfig(sac=sac, level_steps=(30,), seed=4,
+                                                        rollout=ASYNC))
+    episodes = []
+    try:
+        method.train(lambda ev: episodes.append(ev) if ev.type == "episode" else None)
+    finally:
+        method.close()
+    assert method.diverged_episodes == 1 and method.global_step == 30
+    assert episodes[0].terminated and episodes[0].episode_length == 6
+    assert episodes[1].episode_length > 1

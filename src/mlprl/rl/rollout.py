@@ -266,6 +266,11 @@ class AsyncRollout:
             self._level = level
         return RemoteEnv(self, level, *self._spaces)
 
+    def discard(self) -> None:
+        """Forget the worker's environment: the next :meth:`make` builds a fresh one (after a
+        diverged simulation, or when the training loop closes its environment)."""
+        self._level = None
+
     def record(self, level: int, kind: str, sim_s: float, info: dict) -> None:
         rec = self._records[level]
         if rec is not None:

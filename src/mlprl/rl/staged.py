@@ -168,6 +168,8 @@ class StagedSACTrainer(Method):
     def _close_env(self) -> None:
         if self._env is not None:
             self._env.close()
+        if self._rollout is not None:
+            self._rollout.discard()  # a worker's environment is rebuilt on the next use
         self._env = None
         self._env_level = None
         self._obs = None
@@ -346,9 +348,10 @@ class StagedSACTrainer(Method):
             next_obs, reward, terminated, truncated, info = env.step(action)
         next_flat = self.layout.flatten(next_obs)
         reward = float(reward)
+        obs_t = self._obs  # a divergence closes the environment (and forgets the episode)
         if info.get("diverged"):
             terminated, next_flat, reward = self._diverged_step(next_flat, reward)
-        self.buffer.add(self._obs, action, reward, next_flat, bool(terminated))
+        self.buffer.add(obs_t, action, reward, next_flat, bool(terminated))
         self.global_step += 1
         self.stage_step += 1
         lat = int(info.get("lattice_updates", 0))
