@@ -8,7 +8,9 @@ collision (:mod:`mlprl.lbm.codegen` -> :mod:`mlprl.lbm.kernels_generated`); for 
 1. pulls and collides the row, ``f_new[i, x, y, z] = C(f_old[i, x - c_i])``, in one loop over
    ``z`` that LLVM vectorises (source rows wrap on periodic axes, are clamped otherwise; at the
    row ends ``z`` wraps, which is exact for FLUID nodes);
-2. in rows holding a non-plain node, redoes every non-FLUID node on the scalar path:
+2. in rows holding a non-plain node, redoes every non-FLUID node on the scalar path (end nodes
+   inline, through the node-value function, so that rows whose only such nodes are the two end
+   nodes keep the vector and streaming paths):
    :func:`gather_node` or :func:`fix_node` (links whose source is solid or outside a non-periodic
    face get the boundary rule of :mod:`mlprl.lbm.cell`), then the same cell function;
 3. leaves solid nodes' populations unchanged (they are never read by fluid nodes).
@@ -36,6 +38,8 @@ from .codes import (
     P_TWO,
     PERIODIC,
     PRESSURE,
+    ROW_ENDS,
+    ROW_INNER,
     SOLID,
     UNCOVERED,
     VELOCITY,
@@ -409,7 +413,9 @@ def update_solid_region(f, ntype, usolid, mask, wall_u, ox, oy, oz, face_kind, c
 @njit(**_OPTS)
 def refresh_flags(ntype, rowflag, x0, x1, y0, y1, z0, z1, face_kind, ci):
     """Recompute NEAR flags of the non-solid nodes in the box [x0,x1) x [y0,y1) x [z0,z1) and
-    the row flags of its rows. A node is NEAR when one of its links has a solid source or leaves
+    the row flags of its rows (:data:`~mlprl.lbm.codes.ROW_PLAIN`: every node FLUID;
+    :data:`~mlprl.lbm.codes.ROW_ENDS`: non-FLUID nodes only at ``z = 0`` or ``nz - 1``;
+    :data:`~mlprl.lbm.codes.ROW_INNER`: a non-FLUID node inside the row). A node is NEAR when one of its links has a solid source or leaves
     the domain through a non-periodic face. Box bounds may extend one node outside the domain
     (wrapped on periodic axes, skipped otherwise)."""
     nb, nx, ny, nz = ntype.shape
@@ -440,9 +446,11 @@ def refresh_flags(ntype, rowflag, x0, x1, y0, y1, z0, z1, face_kind, ci):
                             break
                     ntype[b, x, y, z] = NEAR if near else FLUID
                 flag = 0
-                for z in range(nz):
+                if ntype[b, x, y, 0] != FLUID or ntype[b, x, y, nz - 1] != FLUID:
+                    flag = ROW_ENDS
+                for z in range(1, nz - 1):
                     if ntype[b, x, y, z] != FLUID:
-                        flag = 1
+                        flag = ROW_INNER
                         break
                 rowflag[b, x, y] = flag
 

@@ -31,7 +31,7 @@ from .kernels_generated import STEP_KERNELS
 from .lattice import Lattice, get_lattice
 from .layout import GridLayout
 from .solids import SolidBodies
-from .stack import NT_MIN_BYTES, aligned_zeros
+from .stack import HOST_NT_MIN_BYTES, aligned_zeros
 from .state import StateIO
 
 DEVICES = ("numpy", "cpu", "cuda")
@@ -132,8 +132,9 @@ class LBM(FaceBoundaries, SolidBodies, BodyForce, ImposedVelocity, StateIO):
         # line-aligned buffers: large grids are written with non-temporal whole-line stores
         self._f = aligned_zeros(full, dtype)
         self._g = aligned_zeros(full, dtype)
-        #: destination size (bytes) from which the step kernel uses non-temporal stores
-        self._nt_min_bytes = NT_MIN_BYTES
+        #: destination size (bytes) from which the step kernel uses non-temporal stores (from
+        #: this host's last-level cache size, :func:`mlprl.lbm.stack.host_nt_min_bytes`)
+        self._nt_min_bytes = HOST_NT_MIN_BYTES
         self._has_prev = False
         self._ntype = np.zeros((self._nb,) + self._view, dtype=np.uint8)
         self._rowflag = np.zeros((self._nb, nx, ny), dtype=np.uint8)
