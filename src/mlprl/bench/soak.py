@@ -6,11 +6,10 @@ One soak (docs/reliability.md):
    subprocess); its wall time sets the time scale of the kills and its final policy is the
    uninterrupted result.
 2. **Soak.** The same config (same seed) is trained again in a fresh folder and SIGKILLed
-   ``kills`` times. Kill ``i`` comes ``U(0, 2 R / (k + 1))`` seconds after the process (re)started
-   training (its first new row in ``metrics.csv``: start-up and checkpoint loading excluded),
-   ``R`` the expected time to finish (the remaining steps at the reference's pace, checkpoint
-   writes included) and ``k`` the kills still to come, so the kills spread uniformly over the
-   training and the last one lands before its end. Each checkpoint file write sleeps
+   ``kills`` times. The kill instants are drawn uniformly over the reference's training time
+   (its first to its last logged step, checkpoint writes and level switches included) and
+   mapped to (step, seconds after that step was logged); kill ``i`` comes that long after the
+   soaked process logs that step, whichever process (first or resumed) gets there. Each checkpoint file write sleeps
    ``delay_s`` first (``MLPRL_CHECKPOINT_FILE_DELAY_S``), so that kills land inside checkpoint
    writes, and inside the stage-end checkpoints of level switches, often. After every kill the
    run is resumed with ``mlprl train --resume``; the last process runs to the end.
@@ -122,22 +121,23 @@ def _wait(proc: subprocess.Popen, timeout_s: float) -> int:
         raise RuntimeError(f"a soak child ran past {timeout_s:.0f} s: {' '.join(proc.args)}") from None
 
 
-def _first_row_time(proc: subprocess.Popen, out: Path, timeout_s: float) -> tuple[float, float]:
-    """Run ``proc`` to its end; (seconds until its first metrics row, total seconds)."""
+def _timeline(proc: subprocess.Popen, out: Path, timeout_s: float) -> tuple[list[tuple[float, int]], float]:
+    """Run ``proc`` to its end, polling its ``metrics.csv``: ([(seconds since start, step first
+    seen then)], total seconds)."""
     t0 = time.monotonic()
-    first = None
+    seen: list[tuple[float, int]] = []
+    run = None
     while proc.poll() is None:
-        if first is None:
-            run = _run_dir(out)
-            if run is not None and _last_step(run / "metrics.csv") is not None:
-                first = time.monotonic() - t0
+        run = run or _run_dir(out)
+        step = _last_step(run / "metrics.csv") if run is not None else None
+        if step is not None and (not seen or step > seen[-1][1]):
+            seen.append((time.monotonic() - t0, step))
         if time.monotonic() - t0 > timeout_s:
             proc.kill()
             proc.wait()
             raise RuntimeError(f"the reference run ran past {timeout_s:.0f} s")
-        time.sleep(0.05)
-    total = time.monotonic() - t0
-    return (first if first is not None else total), total
+        time.sleep(0.01)
+    return seen, time.monotonic() - t0
 
 
 def _reference(config: str, overrides: list[str], out: Path, env: dict[str, str],
@@ -146,13 +146,29 @@ def _reference(config: str, overrides: list[str], out: Path, env: dict[str, str]
     with open(out.parent / f"{out.name}.log", "w") as fh:
         proc = subprocess.Popen(_train_cmd(config, overrides, out), stdout=fh, stderr=fh,
                                 env=_child_env(env))
-        startup, total = _first_row_time(proc, out, timeout_s)
+        seen, total = _timeline(proc, out, timeout_s)
     if proc.returncode != 0:
         raise RuntimeError(f"the reference run {out} exited with {proc.returncode}")
     run = _run_dir(out)
     info = json.loads((run / "run.json").read_text())
+    startup = seen[0][0] if seen else total
     log(f"{out.name}: {info['global_step']} steps in {total:.1f} s (start-up {startup:.1f} s)")
-    return {"run_dir": run, "wall_s": total, "startup_s": startup, "steps": int(info["global_step"])}
+    return {"run_dir": run, "wall_s": total, "startup_s": startup, "steps": int(info["global_step"]),
+            "timeline": seen}
+
+
+def kill_targets(timeline: list[tuple[float, int]], kills: int, rng: random.Random) -> list[tuple[int, float]]:
+    """``kills`` instants drawn uniformly over the reference's training (from its step 1 to its
+    last logged step), each as (step reached, seconds after reaching it), in time order. The
+    time to step 1 is left out: it holds the one-time compilation of the simulation kernels
+    (a minute on a fresh cache), which the resumed processes do not repeat."""
+    timeline = [p for p in timeline if p[1] >= 1] or timeline
+    t_first, t_last = timeline[0][0], timeline[-1][0]
+    targets = []
+    for t in sorted(rng.uniform(t_first, t_last) for _ in range(kills)):
+        when, step = max((p for p in timeline if p[0] <= t), key=lambda p: p[0])
+        targets.append((step, t - when))
+    return targets
 
 
 def _stat(path: Path) -> tuple[int, int, int] | None:
@@ -203,8 +219,7 @@ def _soak(config: str, overrides: list[str], out: Path, kills: int, rng: random.
           ref: dict[str, Any], env: dict[str, str], interval: int, timeout_s: float,
           log: Any) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
-    total_steps = ref["steps"]
-    pace = max(ref["wall_s"] - ref["startup_s"], 1e-3) / max(total_steps, 1)
+    targets = kill_targets(ref["timeline"], kills, rng)
     records: list[dict[str, Any]] = []
     run: Path | None = None
     resumed_step = 0
@@ -224,18 +239,16 @@ def _soak(config: str, overrides: list[str], out: Path, kills: int, rng: random.
                 code = _wait(proc, timeout_s)
                 records.append({"process": i, "expected_resume_step": expected, "exit_code": code})
                 break
-            remaining = pace * max(total_steps - (expected or 0), 0)
-            delay = rng.uniform(0.0, 2.0 * remaining / (kills - i + 1))
-            ready = None  # the kill clock starts once the process trains (start-up excluded)
+            target, delay = targets[i]
+            ready = None  # when the process has logged the target step (fresh rows only)
             while proc.poll() is None and (ready is None or time.monotonic() - ready < delay):
-                if ready is None and run is not None and _stat(run / "metrics.csv") != before and (
-                        _last_step(run / "metrics.csv") or 0) > (expected or 0):
-                    ready = time.monotonic()
-                elif ready is None and run is None:
-                    found = _run_dir(out)
-                    if found is not None and (_last_step(found / "metrics.csv") or 0) > 0:
-                        ready = time.monotonic()
-                time.sleep(0.01)
+                if ready is None:
+                    where = run or _run_dir(out)
+                    if where is not None and (run is None or _stat(where / "metrics.csv") != before):
+                        step = _last_step(where / "metrics.csv") or 0
+                        if step >= target and step > (expected or 0):
+                            ready = time.monotonic()
+                time.sleep(0.005)
             if proc.poll() is not None:  # finished before its kill came: nothing left to kill
                 records.append({"process": i, "expected_resume_step": expected,
                                 "exit_code": proc.returncode, "finished_before_kill": True})
@@ -245,8 +258,7 @@ def _soak(config: str, overrides: list[str], out: Path, kills: int, rng: random.
             killed_at = time.monotonic() - t0
             run = run or _run_dir(out)
             rec = {"process": i, "expected_resume_step": expected, "kill_after_s": killed_at,
-                   "planned_delay_s": delay,
-                   "startup_s": None if ready is None else ready - t0, **_classify(run, resumed_step, before)}
+                   "target_step": target, "delay_after_target_s": delay, **_classify(run, resumed_step, before)}
             good = _newest_good(run)
             rec["newest_good_after_kill"] = good
             rec["lost_steps"] = max(0, rec["progress_step"] - (good or 0))
@@ -451,6 +463,9 @@ def run_soak(
         "checkpoint_interval_steps": interval,
         "checkpoint_file_delay_s": delay_s,
         "total_steps": plain["steps"],
+        "reference_timeline": {"points": len(plain["timeline"]), "first": plain["timeline"][0],
+                               "last": plain["timeline"][-1]},
+        "kill_targets": [list(t) for t in kill_targets(plain["timeline"], kills, random.Random(seed))],
         "reference_wall_s": plain["wall_s"],
         "soak_wall_s": soak["wall_s"],
         "total_wall_s": time.monotonic() - t_start,

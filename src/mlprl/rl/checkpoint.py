@@ -22,6 +22,7 @@ written, so that a soak test (``mlprl bench soak``) lands kills inside checkpoin
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -64,12 +65,18 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def _fsync_file(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
+def _write_bytes(path: Path, data: bytes | memoryview) -> Path:
+    """Write and fsync a file; returns ``path`` (an OSError names the file)."""
     try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+        with open(path, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as exc:
+        if exc.filename is None:
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
+    return path
 
 
 def write_checkpoint(
@@ -85,16 +92,19 @@ def write_checkpoint(
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
     try:
         files: list[Path] = []
+        # serialised in memory, then written with plain file I/O: a full disk or a file-size
+        # limit then raises OSError (errno, file name) instead of torch's zip writer's
+        # RuntimeError ("unexpected pos ...")
         for name, state in (tensors or {}).items():
             write_delay()
-            torch.save(dict(state), tmp / f"{name}.pt")
-            files.append(tmp / f"{name}.pt")
+            buf = io.BytesIO()
+            torch.save(dict(state), buf)
+            files.append(_write_bytes(tmp / f"{name}.pt", buf.getbuffer()))
         for name, group in (arrays or {}).items():
             write_delay()
-            np.savez(tmp / f"{name}.npz", **{k: np.asarray(v) for k, v in group.items()})
-            files.append(tmp / f"{name}.npz")
-        for path in files:
-            _fsync_file(path)
+            buf = io.BytesIO()
+            np.savez(buf, **{k: np.asarray(v) for k, v in group.items()})
+            files.append(_write_bytes(tmp / f"{name}.npz", buf.getbuffer()))
         manifest = dict(manifest)
         manifest[CHECKSUMS] = {p.name: sha256_file(p) for p in files}
         text = json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False)
