@@ -92,7 +92,7 @@ def test_bc_term_value_and_gradient() -> None:
     """The pull towards the base: ``w * mean|Q| * mean_b sum_d (offset_d / std0_d)^2``; for a
     residual whose mean head is a bias b only, d/db_d = w * mean|Q| * mean_b 2 b_d / std0_bd^2."""
     w = 0.7
-    method, _ = _method(residual_bc_weight=w)
+    method, _ = _method(residual_bc_weight=w, residual_bound=None)
     pol = method.policy
     pol.set_active(1, 1)
     with torch.no_grad():

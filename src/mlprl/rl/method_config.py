@@ -200,16 +200,19 @@ class MethodConfig:
     """What each residual module sees besides s^i: ``filter_residual`` = what the filter below it
     removed, hats[k] - hats[k-1] (the paper's eq. 9), or ``window`` = the window at its own level
     hats[k] (at the finest level: the raw window), so that it can condition on the state."""
-    residual_bound: float | None = None
+    residual_bound: float | None = 1.5
     """Bounded residual anchored to the base: the residual module's pre-squash mean offset is
     ``residual_bound * std_base(s) * tanh(m(s))`` (at most this many of the base's own standard
     deviations) instead of the unbounded ``m(s)``; the policy stays one Gaussian and one tanh,
-    so log pi stays exact. None = unbounded (the paper). Allowed: > 0 or None."""
-    residual_bc_weight: float = 0.0
+    so log pi stays exact. The unbounded residual follows the critic's extrapolation error to
+    actions 4 base stds away that the buffer never holds (docs/method.md, "Residual stage").
+    None = unbounded (Algorithm 1 as published). Allowed: > 0 or None."""
+    residual_bc_weight: float = 0.01
     """Weight of the pull of each residual module towards the frozen base (behaviour cloning
     towards it): ``residual_bc_weight * mean|Q| * mean(sum_d (offset_d / std_base_d)^2)`` is added
     to the actor loss of a residual stage, with ``mean|Q|`` the batch's critic scale at the base
-    actions (TD3+BC's normalisation, Fujimoto & Gu 2021). 0 = off (the paper). Allowed: >= 0."""
+    actions (TD3+BC's normalisation, Fujimoto & Gu 2021), so the residual moves only as far as
+    the critic's gain pays for. 0 = off (Algorithm 1 as published). Allowed: >= 0."""
     residual_data_warmup: float = 0.0
     """Share of each residual stage's step budget that only collects data with the frozen
     policy, before any update (WSRL's warm-up, Zhou et al. 2024); the critic burn-in
