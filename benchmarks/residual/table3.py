@@ -19,6 +19,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import term_sums  # noqa: E402
 
 
+def _ratio(x) -> str:
+    return "n/a" if x is None else f"{x:.2f}"
+
+
 def rows(run_dir: Path, tag: str | None):
     if tag is None:
         pol = json.loads((run_dir / "eval" / "final.json").read_text())["policies"]
@@ -41,7 +45,7 @@ def main() -> None:
     for run in args.runs:
         r = rows(run, args.tag)
         cells = " | ".join(
-            f"{r[v]['avg_reward_per_step']:.3f} ({r[v]['success_ratio']:.2f})" for v in r
+            f"{r[v]['avg_reward_per_step']:.3f} ({_ratio(r[v]['success_ratio'])})" for v in r
         )
         diff = r["step3"]["avg_reward_per_step"] - r["step2"]["avg_reward_per_step"]
         d3.append(diff)
