@@ -291,8 +291,8 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
     cls = _weight_class(lat)
     wfirst = [cls.index(k) if k in cls else 0 for k in range(4)]
     L = ["@njit(parallel=True, **_OPTS)",
-         f"def step_{tag}(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,",
-         "        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):",
+         f"def step_{tag}(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,",
+         "        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):",
          f'    """Fused pull stream-collide step, {name} {model} (generated)."""',
          "    nb = fo.shape[0]",
          "    nx = fo.shape[2]",
@@ -346,8 +346,7 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
           "            fxr = x if has_force else 0",
           "            fyr = y if has_force else 0",
           "            special = rowflag[b, x, y] != ROW_PLAIN",
-          "            inner = rowflag[b, x, y] == ROW_INNER",
-          "            stream = nt and not inner"]
+          "            stream = nt"]
     for i in range(q):
         xi = _src_index(c[i, 0], "x", "xm", "xp")
         yi = _src_index(c[i, 1], "y", "ym", "yp")
@@ -373,19 +372,33 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
         # The row's two end nodes: a FLUID end node has no solid source
         # and no link through a non-periodic face, so its z neighbours wrap; it is updated
         # inline (a call of the node function would pay atomic reference-count updates of its
-        # array arguments, on cache lines that all threads share). Non-FLUID end nodes are
-        # done by the special-node pass below.
+        # array arguments, on cache lines that all threads share). Non-FLUID end nodes of a
+        # streaming row are done here too, with the boundary gather (their values go through
+        # the row's end-node slots, so no plain store meets the row's streamed lines); on the
+        # plain path they are left to the special-node pass below.
         e = indent
+        pops = ", ".join(f"v{i}" for i in range(q))
         out = [f"{e}for e in range(2 if nz > 1 else 1):",
                f"{e}    z = 0 if e == 0 else nz - 1",
-               f"{e}    if special and ntype[b, x, y, z] != FLUID:",
+               f"{e}    t = ntype[b, x, y, z] if special else FLUID",
+               f"{e}    if t != FLUID and not stream:",
                f"{e}        continue",
-               f"{e}    zm = z - 1 if z > 0 else nz - 1",
-               f"{e}    zp = z + 1 if z < nz - 1 else 0",
-               f"{e}    if has_force:",
-               f"{e}        o = {cell}_f(({loads('zm', 'zp')},), g0[z], g1[z], g2[z], k)",
-               f"{e}    else:",
-               f"{e}        o = {cell}(({loads('zm', 'zp')},), k)"]
+               f"{e}    if t == SOLID:",
+               f"{e}        o = (" + ", ".join(f"fo[b, {i}, x, y, z]" for i in range(q)) + ",)",
+               f"{e}    elif t != FLUID:"]
+        out += _fix_lines(lat, e + "        ")
+        out += [f"{e}        if has_force:",
+                f"{e}            o = {cell}_f(({pops},), force[b, 0, x, y, z],",
+                f"{e}                         force[b, 1, x, y, z], force[b, 2, x, y, z], k)",
+                f"{e}        else:",
+                f"{e}            o = {cell}(({pops},), k)",
+                f"{e}    else:",
+                f"{e}        zm = z - 1 if z > 0 else nz - 1",
+                f"{e}        zp = z + 1 if z < nz - 1 else 0",
+                f"{e}        if has_force:",
+                f"{e}            o = {cell}_f(({loads('zm', 'zp')},), g0[z], g1[z], g2[z], k)",
+                f"{e}        else:",
+                f"{e}            o = {cell}(({loads('zm', 'zp')},), k)"]
         out += [f"{e}    if stream:"]
         out += [f"{e}        ev[{2 * i} + e] = o[{i}]" for i in range(q)]
         out += [f"{e}    else:"]
@@ -425,32 +438,6 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
               "            else:",
               ind + call.format(lo="z1", hi="nz - 1").replace("\n", "\n" + ind)]
         L += ends("            ", "d{i}[z]")
-    # rows holding non-FLUID nodes: those nodes here, inline (no call: a call would pay atomic
-    # reference-count updates of its array arguments per node), before the streaming rows
-    # read the end-node values. ROW_ENDS rows visit z = 0 and nz - 1 only, ROW_INNER rows every
-    # node. SOLID nodes keep their populations; the others get the unrolled boundary gather
-    # (:func:`_fix_lines`) and the cell function, stored like the end nodes.
-    pops = ", ".join(f"v{i}" for i in range(q))
-    L += ["            if special:",
-          "                zs = 1 if inner else max(nz - 1, 1)",
-          "                for z in range(0, nz, zs):",
-          "                    t = ntype[b, x, y, z]",
-          "                    if t == FLUID:",
-          "                        continue",
-          "                    if t == SOLID:",
-          "                        o = (" + ", ".join(f"fo[b, {i}, x, y, z]" for i in range(q)) + ",)",
-          "                    else:"]
-    L += _fix_lines(lat, " " * 24)
-    L += ["                        if has_force:",
-          f"                            o = {cell}_f(({pops},), force[b, 0, x, y, z],",
-          "                                         force[b, 1, x, y, z], force[b, 2, x, y, z], k)",
-          "                        else:",
-          f"                            o = {cell}(({pops},), k)",
-          "                    if stream:",
-          "                        e = 0 if z == 0 else 1"]
-    L += [f"                        ev[{2 * i} + e] = o[{i}]" for i in range(q)]
-    L += ["                    else:"]
-    L += [f"                        d{i}[z] = o[{i}]" for i in range(q)]
     # streaming rows: the whole row through line buffers and non-temporal stores
     L += ["            if stream:"]
     if ptrs:
@@ -468,9 +455,57 @@ def kernel_source(name: str, model: str, mode: str = "restrict") -> str:
     L += [f"                stream_{tag}({ps},",
           f"                    {pd}, {pg}, evp, lbp, nz, has_force, k)"]
     L += [
-          # this thread's streaming stores reach memory before the next step reads them
+          # this thread's streaming stores reach memory before the next step reads them (and
+          # before the special nodes' plain stores below)
           "        if nt:",
           "            store_fence()"]
+    # rows holding non-FLUID nodes: those nodes in a second pass over the chunk's rows, after the
+    # chunk's streaming stores are fenced (so that every row streams, and the plain stores of a
+    # node's values land after the row's non-temporal ones), inline (no call: a call would pay
+    # atomic reference-count updates of its array arguments per node). Plain path: ROW_ENDS
+    # rows visit z = 0 and nz - 1 only, ROW_INNER rows every node; streaming rows (end nodes
+    # done above) the inner nodes of ROW_INNER rows. SOLID nodes keep their populations; the
+    # others get the unrolled boundary gather (:func:`_fix_lines`) and the cell function.
+    pops = ", ".join(f"v{i}" for i in range(q))
+    L += ["        for r in range(r0, r1):",
+          "            b = r // (nx * ny)",
+          "            x = (r // ny) % nx",
+          "            y = r % ny",
+          "            if rowflag[b, x, y] == ROW_PLAIN:",
+          "                continue",
+          "            inner = rowflag[b, x, y] == ROW_INNER",
+          "            if nt and not inner:",
+          "                continue"]
+    if ptrs:
+        L += [f"            d{i} = row_pointer(fn, b, {i}, x, y)" for i in range(q)]
+    else:
+        L += [f"            d{i} = fn[b, {i}, x, y]" for i in range(q)]
+    # three segments: the first end node (plain path), the inner span, the last end node
+    L += ["            for seg in range(3):",
+          "                za = 0",
+          "                zc = 0",
+          "                if seg == 0 and not nt:",
+          "                    zc = 1",
+          "                elif seg == 1 and inner:",
+          "                    za = rowspan[b, x, y, 0]",
+          "                    zc = rowspan[b, x, y, 1]",
+          "                elif seg == 2 and not nt and nz > 1:",
+          "                    za = nz - 1",
+          "                    zc = nz",
+          "                for z in range(za, zc):",
+          "                    t = ntype[b, x, y, z]",
+          "                    if t == FLUID:",
+          "                        continue",
+          "                    if t == SOLID:",
+          "                        o = (" + ", ".join(f"fo[b, {i}, x, y, z]" for i in range(q)) + ",)",
+          "                    else:"]
+    L += _fix_lines(lat, " " * 24)
+    L += ["                        if has_force:",
+          f"                            o = {cell}_f(({pops},), force[b, 0, x, y, z],",
+          "                                         force[b, 1, x, y, z], force[b, 2, x, y, z], k)",
+          "                        else:",
+          f"                            o = {cell}(({pops},), k)"]
+    L += [f"                    d{i}[z] = o[{i}]" for i in range(q)]
     return "\n".join(L) + "\n"
 
 

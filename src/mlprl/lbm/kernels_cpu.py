@@ -411,11 +411,13 @@ def update_solid_region(f, ntype, usolid, mask, wall_u, ox, oy, oz, face_kind, c
 
 
 @njit(**_OPTS)
-def refresh_flags(ntype, rowflag, x0, x1, y0, y1, z0, z1, face_kind, ci):
+def refresh_flags(ntype, rowflag, rowspan, x0, x1, y0, y1, z0, z1, face_kind, ci):
     """Recompute NEAR flags of the non-solid nodes in the box [x0,x1) x [y0,y1) x [z0,z1) and
     the row flags of its rows (:data:`~mlprl.lbm.codes.ROW_PLAIN`: every node FLUID;
     :data:`~mlprl.lbm.codes.ROW_ENDS`: non-FLUID nodes only at ``z = 0`` or ``nz - 1``;
-    :data:`~mlprl.lbm.codes.ROW_INNER`: a non-FLUID node inside the row). A node is NEAR when one of its links has a solid source or leaves
+    :data:`~mlprl.lbm.codes.ROW_INNER`: a non-FLUID node inside the row) and their spans
+    ``rowspan[b, x, y] = (lo, hi)``: the inner non-FLUID nodes lie in ``lo <= z < hi``
+    (``(1, 1)`` when there are none). A node is NEAR when one of its links has a solid source or leaves
     the domain through a non-periodic face. Box bounds may extend one node outside the domain
     (wrapped on periodic axes, skipped otherwise)."""
     nb, nx, ny, nz = ntype.shape
@@ -448,11 +450,21 @@ def refresh_flags(ntype, rowflag, x0, x1, y0, y1, z0, z1, face_kind, ci):
                 flag = 0
                 if ntype[b, x, y, 0] != FLUID or ntype[b, x, y, nz - 1] != FLUID:
                     flag = ROW_ENDS
+                lo = 1
+                hi = 1
                 for z in range(1, nz - 1):
                     if ntype[b, x, y, z] != FLUID:
                         flag = ROW_INNER
+                        lo = z
                         break
+                if flag == ROW_INNER:
+                    for z in range(nz - 2, lo - 1, -1):
+                        if ntype[b, x, y, z] != FLUID:
+                            hi = z + 1
+                            break
                 rowflag[b, x, y] = flag
+                rowspan[b, x, y, 0] = lo
+                rowspan[b, x, y, 1] = hi
 
 
 @njit(**_OPTS)

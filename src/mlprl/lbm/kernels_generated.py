@@ -269,8 +269,8 @@ def stream_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
 
 
 @njit(parallel=True, **_OPTS)
-def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D2Q9 bgk (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -321,8 +321,7 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -372,14 +371,383 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                         d8[z] = o[8]
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d2q9_bgk_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8
+                    nm0 = h1 - h4 + h5 + h6 - h7 - h8
+                    nm1 = hzero
+                    nm2 = h2 - h3 + h5 - h6 + h7 - h8
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 4, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v2 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 3, x, y, z], w[2], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 2, x, y, z], w[3], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v4 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 1, x, y, z], w[4], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v5 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 8, x, y, z], w[5], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 7, x, y, z], w[6], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 6, x, y, z], w[7], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 5, x, y, z], w[8], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    if has_force:
+                        o = cell_d2q9_bgk_f((v0, v1, v2, v3, v4, v5, v6, v7, v8,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d2q9_bgk((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
                 else:
-                    o = cell_d2q9_bgk((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d2q9_bgk_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d2q9_bgk((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -400,9 +768,62 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                ps0 = row_pointer(fo, b, 0, x, y)
+                pd0 = row_pointer(fn, b, 0, x, y)
+                ps1 = row_pointer(fo, b, 1, xm, y)
+                pd1 = row_pointer(fn, b, 1, x, y)
+                ps2 = row_pointer(fo, b, 2, x, y)
+                pd2 = row_pointer(fn, b, 2, x, y)
+                ps3 = row_pointer(fo, b, 3, x, y)
+                pd3 = row_pointer(fn, b, 3, x, y)
+                ps4 = row_pointer(fo, b, 4, xp, y)
+                pd4 = row_pointer(fn, b, 4, x, y)
+                ps5 = row_pointer(fo, b, 5, xm, y)
+                pd5 = row_pointer(fn, b, 5, x, y)
+                ps6 = row_pointer(fo, b, 6, xm, y)
+                pd6 = row_pointer(fn, b, 6, x, y)
+                ps7 = row_pointer(fo, b, 7, xp, y)
+                pd7 = row_pointer(fn, b, 7, x, y)
+                ps8 = row_pointer(fo, b, 8, xp, y)
+                pd8 = row_pointer(fn, b, 8, x, y)
+                pg0 = row_pointer(force, fb, 0, fxr, fyr)
+                pg1 = row_pointer(force, fb, 1, fxr, fyr)
+                pg2 = row_pointer(force, fb, 2, fxr, fyr)
+                stream_d2q9_bgk(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
+                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = fn[b, 0, x, y]
+            d1 = fn[b, 1, x, y]
+            d2 = fn[b, 2, x, y]
+            d3 = fn[b, 3, x, y]
+            d4 = fn[b, 4, x, y]
+            d5 = fn[b, 5, x, y]
+            d6 = fn[b, 6, x, y]
+            d7 = fn[b, 7, x, y]
+            d8 = fn[b, 8, x, y]
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -773,53 +1194,15 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d2q9_bgk((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-            if stream:
-                ps0 = row_pointer(fo, b, 0, x, y)
-                pd0 = row_pointer(fn, b, 0, x, y)
-                ps1 = row_pointer(fo, b, 1, xm, y)
-                pd1 = row_pointer(fn, b, 1, x, y)
-                ps2 = row_pointer(fo, b, 2, x, y)
-                pd2 = row_pointer(fn, b, 2, x, y)
-                ps3 = row_pointer(fo, b, 3, x, y)
-                pd3 = row_pointer(fn, b, 3, x, y)
-                ps4 = row_pointer(fo, b, 4, xp, y)
-                pd4 = row_pointer(fn, b, 4, x, y)
-                ps5 = row_pointer(fo, b, 5, xm, y)
-                pd5 = row_pointer(fn, b, 5, x, y)
-                ps6 = row_pointer(fo, b, 6, xm, y)
-                pd6 = row_pointer(fn, b, 6, x, y)
-                ps7 = row_pointer(fo, b, 7, xp, y)
-                pd7 = row_pointer(fn, b, 7, x, y)
-                ps8 = row_pointer(fo, b, 8, xp, y)
-                pd8 = row_pointer(fn, b, 8, x, y)
-                pg0 = row_pointer(force, fb, 0, fxr, fyr)
-                pg1 = row_pointer(force, fb, 1, fxr, fyr)
-                pg2 = row_pointer(force, fb, 2, fxr, fyr)
-                stream_d2q9_bgk(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
-                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
 
 
 @njit(**_CELL_OPTS)
@@ -1056,8 +1439,8 @@ def stream_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
 
 
 @njit(parallel=True, **_OPTS)
-def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D2Q9 trt (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -1108,8 +1491,7 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -1159,14 +1541,383 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                         d8[z] = o[8]
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d2q9_trt_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8
+                    nm0 = h1 - h4 + h5 + h6 - h7 - h8
+                    nm1 = hzero
+                    nm2 = h2 - h3 + h5 - h6 + h7 - h8
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 4, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v2 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 3, x, y, z], w[2], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 2, x, y, z], w[3], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v4 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 1, x, y, z], w[4], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v5 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 8, x, y, z], w[5], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 7, x, y, z], w[6], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 6, x, y, z], w[7], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 5, x, y, z], w[8], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    if has_force:
+                        o = cell_d2q9_trt_f((v0, v1, v2, v3, v4, v5, v6, v7, v8,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d2q9_trt((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
                 else:
-                    o = cell_d2q9_trt((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d2q9_trt_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d2q9_trt((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -1187,9 +1938,62 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                ps0 = row_pointer(fo, b, 0, x, y)
+                pd0 = row_pointer(fn, b, 0, x, y)
+                ps1 = row_pointer(fo, b, 1, xm, y)
+                pd1 = row_pointer(fn, b, 1, x, y)
+                ps2 = row_pointer(fo, b, 2, x, y)
+                pd2 = row_pointer(fn, b, 2, x, y)
+                ps3 = row_pointer(fo, b, 3, x, y)
+                pd3 = row_pointer(fn, b, 3, x, y)
+                ps4 = row_pointer(fo, b, 4, xp, y)
+                pd4 = row_pointer(fn, b, 4, x, y)
+                ps5 = row_pointer(fo, b, 5, xm, y)
+                pd5 = row_pointer(fn, b, 5, x, y)
+                ps6 = row_pointer(fo, b, 6, xm, y)
+                pd6 = row_pointer(fn, b, 6, x, y)
+                ps7 = row_pointer(fo, b, 7, xp, y)
+                pd7 = row_pointer(fn, b, 7, x, y)
+                ps8 = row_pointer(fo, b, 8, xp, y)
+                pd8 = row_pointer(fn, b, 8, x, y)
+                pg0 = row_pointer(force, fb, 0, fxr, fyr)
+                pg1 = row_pointer(force, fb, 1, fxr, fyr)
+                pg2 = row_pointer(force, fb, 2, fxr, fyr)
+                stream_d2q9_trt(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
+                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = fn[b, 0, x, y]
+            d1 = fn[b, 1, x, y]
+            d2 = fn[b, 2, x, y]
+            d3 = fn[b, 3, x, y]
+            d4 = fn[b, 4, x, y]
+            d5 = fn[b, 5, x, y]
+            d6 = fn[b, 6, x, y]
+            d7 = fn[b, 7, x, y]
+            d8 = fn[b, 8, x, y]
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -1560,53 +2364,15 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, f
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d2q9_trt((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-            if stream:
-                ps0 = row_pointer(fo, b, 0, x, y)
-                pd0 = row_pointer(fn, b, 0, x, y)
-                ps1 = row_pointer(fo, b, 1, xm, y)
-                pd1 = row_pointer(fn, b, 1, x, y)
-                ps2 = row_pointer(fo, b, 2, x, y)
-                pd2 = row_pointer(fn, b, 2, x, y)
-                ps3 = row_pointer(fo, b, 3, x, y)
-                pd3 = row_pointer(fn, b, 3, x, y)
-                ps4 = row_pointer(fo, b, 4, xp, y)
-                pd4 = row_pointer(fn, b, 4, x, y)
-                ps5 = row_pointer(fo, b, 5, xm, y)
-                pd5 = row_pointer(fn, b, 5, x, y)
-                ps6 = row_pointer(fo, b, 6, xm, y)
-                pd6 = row_pointer(fn, b, 6, x, y)
-                ps7 = row_pointer(fo, b, 7, xp, y)
-                pd7 = row_pointer(fn, b, 7, x, y)
-                ps8 = row_pointer(fo, b, 8, xp, y)
-                pd8 = row_pointer(fn, b, 8, x, y)
-                pg0 = row_pointer(force, fb, 0, fxr, fyr)
-                pg1 = row_pointer(force, fb, 1, fxr, fyr)
-                pg2 = row_pointer(force, fb, 2, fxr, fyr)
-                stream_d2q9_trt(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
-                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
 
 
 @njit(**_CELL_OPTS)
@@ -1832,8 +2598,8 @@ def stream_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
 
 
 @njit(parallel=True, **_OPTS)
-def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D2Q9 rbgk_smagorinsky (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -1884,8 +2650,7 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = fo[b, 0, x, y]
             d0 = fn[b, 0, x, y]
             s1 = fo[b, 1, xm, y]
@@ -1935,14 +2700,383 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                         d8[z] = o[8]
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8
+                    nm0 = h1 - h4 + h5 + h6 - h7 - h8
+                    nm1 = hzero
+                    nm2 = h2 - h3 + h5 - h6 + h7 - h8
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 4, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v2 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 3, x, y, z], w[2], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 2, x, y, z], w[3], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v4 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 1, x, y, z], w[4], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v5 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 8, x, y, z], w[5], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 7, x, y, z], w[6], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 6, x, y, z], w[7], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 5, x, y, z], w[8], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    if has_force:
+                        o = cell_d2q9_rbgk_smagorinsky_f((v0, v1, v2, v3, v4, v5, v6, v7, v8,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d2q9_rbgk_smagorinsky((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
                 else:
-                    o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -1963,9 +3097,62 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                     d6[z] = o[6]
                     d7[z] = o[7]
                     d8[z] = o[8]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                ps0 = row_pointer(fo, b, 0, x, y)
+                pd0 = row_pointer(fn, b, 0, x, y)
+                ps1 = row_pointer(fo, b, 1, xm, y)
+                pd1 = row_pointer(fn, b, 1, x, y)
+                ps2 = row_pointer(fo, b, 2, x, y)
+                pd2 = row_pointer(fn, b, 2, x, y)
+                ps3 = row_pointer(fo, b, 3, x, y)
+                pd3 = row_pointer(fn, b, 3, x, y)
+                ps4 = row_pointer(fo, b, 4, xp, y)
+                pd4 = row_pointer(fn, b, 4, x, y)
+                ps5 = row_pointer(fo, b, 5, xm, y)
+                pd5 = row_pointer(fn, b, 5, x, y)
+                ps6 = row_pointer(fo, b, 6, xm, y)
+                pd6 = row_pointer(fn, b, 6, x, y)
+                ps7 = row_pointer(fo, b, 7, xp, y)
+                pd7 = row_pointer(fn, b, 7, x, y)
+                ps8 = row_pointer(fo, b, 8, xp, y)
+                pd8 = row_pointer(fn, b, 8, x, y)
+                pg0 = row_pointer(force, fb, 0, fxr, fyr)
+                pg1 = row_pointer(force, fb, 1, fxr, fyr)
+                pg2 = row_pointer(force, fb, 2, fxr, fyr)
+                stream_d2q9_rbgk_smagorinsky(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
+                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = fn[b, 0, x, y]
+            d1 = fn[b, 1, x, y]
+            d2 = fn[b, 2, x, y]
+            d3 = fn[b, 3, x, y]
+            d4 = fn[b, 4, x, y]
+            d5 = fn[b, 5, x, y]
+            d6 = fn[b, 6, x, y]
+            d7 = fn[b, 7, x, y]
+            d8 = fn[b, 8, x, y]
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -2336,53 +3523,15 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, 
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d2q9_rbgk_smagorinsky((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-            if stream:
-                ps0 = row_pointer(fo, b, 0, x, y)
-                pd0 = row_pointer(fn, b, 0, x, y)
-                ps1 = row_pointer(fo, b, 1, xm, y)
-                pd1 = row_pointer(fn, b, 1, x, y)
-                ps2 = row_pointer(fo, b, 2, x, y)
-                pd2 = row_pointer(fn, b, 2, x, y)
-                ps3 = row_pointer(fo, b, 3, x, y)
-                pd3 = row_pointer(fn, b, 3, x, y)
-                ps4 = row_pointer(fo, b, 4, xp, y)
-                pd4 = row_pointer(fn, b, 4, x, y)
-                ps5 = row_pointer(fo, b, 5, xm, y)
-                pd5 = row_pointer(fn, b, 5, x, y)
-                ps6 = row_pointer(fo, b, 6, xm, y)
-                pd6 = row_pointer(fn, b, 6, x, y)
-                ps7 = row_pointer(fo, b, 7, xp, y)
-                pd7 = row_pointer(fn, b, 7, x, y)
-                ps8 = row_pointer(fo, b, 8, xp, y)
-                pd8 = row_pointer(fn, b, 8, x, y)
-                pg0 = row_pointer(force, fb, 0, fxr, fyr)
-                pg1 = row_pointer(force, fb, 1, fxr, fyr)
-                pg2 = row_pointer(force, fb, 2, fxr, fyr)
-                stream_d2q9_rbgk_smagorinsky(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
-                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
 
 
 @njit(**_CELL_OPTS)
@@ -2787,8 +3936,8 @@ def stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
 
 
 @njit(parallel=True, **_OPTS)
-def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d3q19_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q19 bgk (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -2839,8 +3988,7 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -2898,14 +4046,851 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d3q19_bgk_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z], fo[b, 9, x, y, z], fo[b, 10, x, y, z], fo[b, 11, x, y, z], fo[b, 12, x, y, z], fo[b, 13, x, y, z], fo[b, 14, x, y, z], fo[b, 15, x, y, z], fo[b, 16, x, y, z], fo[b, 17, x, y, z], fo[b, 18, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    h9 = fo[b, 9, x, y, z]
+                    h10 = fo[b, 10, x, y, z]
+                    h11 = fo[b, 11, x, y, z]
+                    h12 = fo[b, 12, x, y, z]
+                    h13 = fo[b, 13, x, y, z]
+                    h14 = fo[b, 14, x, y, z]
+                    h15 = fo[b, 15, x, y, z]
+                    h16 = fo[b, 16, x, y, z]
+                    h17 = fo[b, 17, x, y, z]
+                    h18 = fo[b, 18, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18
+                    nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18
+                    nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18
+                    nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 1, 0)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v2 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z]
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                    nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v4 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (0, -1, 0)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v5 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z]
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                    -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (1, 1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                    nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    # link 9: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v9 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v9 = fo[b, 9, sx, sy, sz]
+                    # link 10: c = (1, -1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v10 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                    nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v10 = fo[b, 10, sx, sy, sz]
+                    # link 11: c = (0, 1, 1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v11 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                    nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v11 = fo[b, 11, sx, sy, sz]
+                    # link 12: c = (0, 1, -1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v12 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                    nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v12 = fo[b, 12, sx, sy, sz]
+                    # link 13: c = (0, -1, 1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v13 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                    -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v13 = fo[b, 13, sx, sy, sz]
+                    # link 14: c = (0, -1, -1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v14 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                    -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v14 = fo[b, 14, sx, sy, sz]
+                    # link 15: c = (-1, 1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v15 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                    -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v15 = fo[b, 15, sx, sy, sz]
+                    # link 16: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v16 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v16 = fo[b, 16, sx, sy, sz]
+                    # link 17: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v17 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v17 = fo[b, 17, sx, sy, sz]
+                    # link 18: c = (-1, -1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v18 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                    -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v18 = fo[b, 18, sx, sy, sz]
+                    if has_force:
+                        o = cell_d3q19_bgk_f((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d3q19_bgk((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), k)
                 else:
-                    o = cell_d3q19_bgk((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d3q19_bgk_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d3q19_bgk((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -2946,9 +4931,51 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d16[z] = o[16]
                     d17[z] = o[17]
                     d18[z] = o[18]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = row_pointer(fn, b, 0, x, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            d10 = row_pointer(fn, b, 10, x, y)
+            d11 = row_pointer(fn, b, 11, x, y)
+            d12 = row_pointer(fn, b, 12, x, y)
+            d13 = row_pointer(fn, b, 13, x, y)
+            d14 = row_pointer(fn, b, 14, x, y)
+            d15 = row_pointer(fn, b, 15, x, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            d18 = row_pointer(fn, b, 18, x, y)
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -3787,52 +5814,25 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d3q19_bgk((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                        ev[18 + e] = o[9]
-                        ev[20 + e] = o[10]
-                        ev[22 + e] = o[11]
-                        ev[24 + e] = o[12]
-                        ev[26 + e] = o[13]
-                        ev[28 + e] = o[14]
-                        ev[30 + e] = o[15]
-                        ev[32 + e] = o[16]
-                        ev[34 + e] = o[17]
-                        ev[36 + e] = o[18]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-            if stream:
-                stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
-                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
 
 
 @njit(**_CELL_OPTS)
@@ -4292,8 +6292,8 @@ def stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
 
 
 @njit(parallel=True, **_OPTS)
-def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d3q19_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q19 trt (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -4344,8 +6344,7 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -4403,14 +6402,851 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d3q19_trt_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z], fo[b, 9, x, y, z], fo[b, 10, x, y, z], fo[b, 11, x, y, z], fo[b, 12, x, y, z], fo[b, 13, x, y, z], fo[b, 14, x, y, z], fo[b, 15, x, y, z], fo[b, 16, x, y, z], fo[b, 17, x, y, z], fo[b, 18, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    h9 = fo[b, 9, x, y, z]
+                    h10 = fo[b, 10, x, y, z]
+                    h11 = fo[b, 11, x, y, z]
+                    h12 = fo[b, 12, x, y, z]
+                    h13 = fo[b, 13, x, y, z]
+                    h14 = fo[b, 14, x, y, z]
+                    h15 = fo[b, 15, x, y, z]
+                    h16 = fo[b, 16, x, y, z]
+                    h17 = fo[b, 17, x, y, z]
+                    h18 = fo[b, 18, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18
+                    nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18
+                    nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18
+                    nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 1, 0)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v2 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z]
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                    nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v4 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (0, -1, 0)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v5 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z]
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                    -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (1, 1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                    nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    # link 9: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v9 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v9 = fo[b, 9, sx, sy, sz]
+                    # link 10: c = (1, -1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v10 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                    nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v10 = fo[b, 10, sx, sy, sz]
+                    # link 11: c = (0, 1, 1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v11 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                    nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v11 = fo[b, 11, sx, sy, sz]
+                    # link 12: c = (0, 1, -1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v12 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                    nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v12 = fo[b, 12, sx, sy, sz]
+                    # link 13: c = (0, -1, 1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v13 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                    -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v13 = fo[b, 13, sx, sy, sz]
+                    # link 14: c = (0, -1, -1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v14 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                    -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v14 = fo[b, 14, sx, sy, sz]
+                    # link 15: c = (-1, 1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v15 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                    -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v15 = fo[b, 15, sx, sy, sz]
+                    # link 16: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v16 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v16 = fo[b, 16, sx, sy, sz]
+                    # link 17: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v17 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v17 = fo[b, 17, sx, sy, sz]
+                    # link 18: c = (-1, -1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v18 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                    -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v18 = fo[b, 18, sx, sy, sz]
+                    if has_force:
+                        o = cell_d3q19_trt_f((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d3q19_trt((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), k)
                 else:
-                    o = cell_d3q19_trt((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d3q19_trt_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d3q19_trt((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -4451,9 +7287,51 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d16[z] = o[16]
                     d17[z] = o[17]
                     d18[z] = o[18]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = row_pointer(fn, b, 0, x, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            d10 = row_pointer(fn, b, 10, x, y)
+            d11 = row_pointer(fn, b, 11, x, y)
+            d12 = row_pointer(fn, b, 12, x, y)
+            d13 = row_pointer(fn, b, 13, x, y)
+            d14 = row_pointer(fn, b, 14, x, y)
+            d15 = row_pointer(fn, b, 15, x, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            d18 = row_pointer(fn, b, 18, x, y)
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -5292,52 +8170,25 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d3q19_trt((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                        ev[18 + e] = o[9]
-                        ev[20 + e] = o[10]
-                        ev[22 + e] = o[11]
-                        ev[24 + e] = o[12]
-                        ev[26 + e] = o[13]
-                        ev[28 + e] = o[14]
-                        ev[30 + e] = o[15]
-                        ev[32 + e] = o[16]
-                        ev[34 + e] = o[17]
-                        ev[36 + e] = o[18]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-            if stream:
-                stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
-                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
 
 
 @njit(**_CELL_OPTS)
@@ -5762,8 +8613,8 @@ def stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s
 
 
 @njit(parallel=True, **_OPTS)
-def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q19 rbgk_smagorinsky (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -5814,8 +8665,7 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -5873,14 +8723,851 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d3q19_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z], fo[b, 9, x, y, z], fo[b, 10, x, y, z], fo[b, 11, x, y, z], fo[b, 12, x, y, z], fo[b, 13, x, y, z], fo[b, 14, x, y, z], fo[b, 15, x, y, z], fo[b, 16, x, y, z], fo[b, 17, x, y, z], fo[b, 18, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    h9 = fo[b, 9, x, y, z]
+                    h10 = fo[b, 10, x, y, z]
+                    h11 = fo[b, 11, x, y, z]
+                    h12 = fo[b, 12, x, y, z]
+                    h13 = fo[b, 13, x, y, z]
+                    h14 = fo[b, 14, x, y, z]
+                    h15 = fo[b, 15, x, y, z]
+                    h16 = fo[b, 16, x, y, z]
+                    h17 = fo[b, 17, x, y, z]
+                    h18 = fo[b, 18, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18
+                    nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18
+                    nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18
+                    nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 1, 0)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v2 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z]
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                    nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v4 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (0, -1, 0)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v5 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z]
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                    -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (1, 1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                    nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    # link 9: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v9 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v9 = fo[b, 9, sx, sy, sz]
+                    # link 10: c = (1, -1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v10 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                    nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v10 = fo[b, 10, sx, sy, sz]
+                    # link 11: c = (0, 1, 1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v11 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                    nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v11 = fo[b, 11, sx, sy, sz]
+                    # link 12: c = (0, 1, -1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v12 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                    nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v12 = fo[b, 12, sx, sy, sz]
+                    # link 13: c = (0, -1, 1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v13 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                    -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v13 = fo[b, 13, sx, sy, sz]
+                    # link 14: c = (0, -1, -1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v14 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                    -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v14 = fo[b, 14, sx, sy, sz]
+                    # link 15: c = (-1, 1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v15 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                    -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v15 = fo[b, 15, sx, sy, sz]
+                    # link 16: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v16 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v16 = fo[b, 16, sx, sy, sz]
+                    # link 17: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v17 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v17 = fo[b, 17, sx, sy, sz]
+                    # link 18: c = (-1, -1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v18 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                    -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v18 = fo[b, 18, sx, sy, sz]
+                    if has_force:
+                        o = cell_d3q19_rbgk_smagorinsky_f((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d3q19_rbgk_smagorinsky((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), k)
                 else:
-                    o = cell_d3q19_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d3q19_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d3q19_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -5921,9 +9608,51 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                     d16[z] = o[16]
                     d17[z] = o[17]
                     d18[z] = o[18]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = row_pointer(fn, b, 0, x, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            d10 = row_pointer(fn, b, 10, x, y)
+            d11 = row_pointer(fn, b, 11, x, y)
+            d12 = row_pointer(fn, b, 12, x, y)
+            d13 = row_pointer(fn, b, 13, x, y)
+            d14 = row_pointer(fn, b, 14, x, y)
+            d15 = row_pointer(fn, b, 15, x, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            d18 = row_pointer(fn, b, 18, x, y)
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -6762,52 +10491,25 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d3q19_rbgk_smagorinsky((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                        ev[18 + e] = o[9]
-                        ev[20 + e] = o[10]
-                        ev[22 + e] = o[11]
-                        ev[24 + e] = o[12]
-                        ev[26 + e] = o[13]
-                        ev[28 + e] = o[14]
-                        ev[30 + e] = o[15]
-                        ev[32 + e] = o[16]
-                        ev[34 + e] = o[17]
-                        ev[36 + e] = o[18]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-            if stream:
-                stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
-                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
 
 
 @njit(**_CELL_OPTS)
@@ -7340,8 +11042,8 @@ def stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
 
 
 @njit(parallel=True, **_OPTS)
-def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d3q27_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q27 bgk (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -7392,8 +11094,7 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -7467,14 +11168,1331 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d3q27_bgk_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z], fo[b, 9, x, y, z], fo[b, 10, x, y, z], fo[b, 11, x, y, z], fo[b, 12, x, y, z], fo[b, 13, x, y, z], fo[b, 14, x, y, z], fo[b, 15, x, y, z], fo[b, 16, x, y, z], fo[b, 17, x, y, z], fo[b, 18, x, y, z], fo[b, 19, x, y, z], fo[b, 20, x, y, z], fo[b, 21, x, y, z], fo[b, 22, x, y, z], fo[b, 23, x, y, z], fo[b, 24, x, y, z], fo[b, 25, x, y, z], fo[b, 26, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    h9 = fo[b, 9, x, y, z]
+                    h10 = fo[b, 10, x, y, z]
+                    h11 = fo[b, 11, x, y, z]
+                    h12 = fo[b, 12, x, y, z]
+                    h13 = fo[b, 13, x, y, z]
+                    h14 = fo[b, 14, x, y, z]
+                    h15 = fo[b, 15, x, y, z]
+                    h16 = fo[b, 16, x, y, z]
+                    h17 = fo[b, 17, x, y, z]
+                    h18 = fo[b, 18, x, y, z]
+                    h19 = fo[b, 19, x, y, z]
+                    h20 = fo[b, 20, x, y, z]
+                    h21 = fo[b, 21, x, y, z]
+                    h22 = fo[b, 22, x, y, z]
+                    h23 = fo[b, 23, x, y, z]
+                    h24 = fo[b, 24, x, y, z]
+                    h25 = fo[b, 25, x, y, z]
+                    h26 = fo[b, 26, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18 + h19 + h20 + h21 + h22 + h23 + h24 + h25 + h26
+                    nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18 + h19 + h20 + h21 + h22 - h23 - h24 - h25 - h26
+                    nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18 + h19 + h20 - h21 - h22 + h23 + h24 - h25 - h26
+                    nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17 + h19 - h20 + h21 - h22 + h23 - h24 + h25 - h26
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 1, 0)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v2 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z]
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                    nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v4 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (0, -1, 0)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v5 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z]
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                    -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (1, 1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                    nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    # link 9: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v9 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v9 = fo[b, 9, sx, sy, sz]
+                    # link 10: c = (1, -1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v10 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                    nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v10 = fo[b, 10, sx, sy, sz]
+                    # link 11: c = (0, 1, 1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v11 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                    nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v11 = fo[b, 11, sx, sy, sz]
+                    # link 12: c = (0, 1, -1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v12 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                    nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v12 = fo[b, 12, sx, sy, sz]
+                    # link 13: c = (0, -1, 1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v13 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                    -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v13 = fo[b, 13, sx, sy, sz]
+                    # link 14: c = (0, -1, -1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v14 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                    -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v14 = fo[b, 14, sx, sy, sz]
+                    # link 15: c = (-1, 1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v15 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                    -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v15 = fo[b, 15, sx, sy, sz]
+                    # link 16: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v16 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v16 = fo[b, 16, sx, sy, sz]
+                    # link 17: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v17 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v17 = fo[b, 17, sx, sy, sz]
+                    # link 18: c = (-1, -1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v18 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                    -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v18 = fo[b, 18, sx, sy, sz]
+                    # link 19: c = (1, 1, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v19 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v19 = anti_bounce_back(fo[b, 26, x, y, z], w[19], face_rho[bface],
+                                                    nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v19 = fo[b, 19, sx, sy, sz]
+                    # link 20: c = (1, 1, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v20 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v20 = anti_bounce_back(fo[b, 25, x, y, z], w[20], face_rho[bface],
+                                                    nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v20 = fo[b, 20, sx, sy, sz]
+                    # link 21: c = (1, -1, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v21 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v21 = anti_bounce_back(fo[b, 24, x, y, z], w[21], face_rho[bface],
+                                                    nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v21 = fo[b, 21, sx, sy, sz]
+                    # link 22: c = (1, -1, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v22 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v22 = anti_bounce_back(fo[b, 23, x, y, z], w[22], face_rho[bface],
+                                                    nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v22 = fo[b, 22, sx, sy, sz]
+                    # link 23: c = (-1, 1, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v23 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v23 = anti_bounce_back(fo[b, 22, x, y, z], w[23], face_rho[bface],
+                                                    -nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v23 = fo[b, 23, sx, sy, sz]
+                    # link 24: c = (-1, 1, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v24 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v24 = anti_bounce_back(fo[b, 21, x, y, z], w[24], face_rho[bface],
+                                                    -nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v24 = fo[b, 24, sx, sy, sz]
+                    # link 25: c = (-1, -1, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v25 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v25 = anti_bounce_back(fo[b, 20, x, y, z], w[25], face_rho[bface],
+                                                    -nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v25 = fo[b, 25, sx, sy, sz]
+                    # link 26: c = (-1, -1, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v26 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v26 = anti_bounce_back(fo[b, 19, x, y, z], w[26], face_rho[bface],
+                                                    -nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v26 = fo[b, 26, sx, sy, sz]
+                    if has_force:
+                        o = cell_d3q27_bgk_f((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d3q27_bgk((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), k)
                 else:
-                    o = cell_d3q27_bgk((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d3q27_bgk_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d3q27_bgk((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -7531,9 +12549,59 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d24[z] = o[24]
                     d25[z] = o[25]
                     d26[z] = o[26]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = row_pointer(fn, b, 0, x, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            d10 = row_pointer(fn, b, 10, x, y)
+            d11 = row_pointer(fn, b, 11, x, y)
+            d12 = row_pointer(fn, b, 12, x, y)
+            d13 = row_pointer(fn, b, 13, x, y)
+            d14 = row_pointer(fn, b, 14, x, y)
+            d15 = row_pointer(fn, b, 15, x, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            d18 = row_pointer(fn, b, 18, x, y)
+            d19 = row_pointer(fn, b, 19, x, y)
+            d20 = row_pointer(fn, b, 20, x, y)
+            d21 = row_pointer(fn, b, 21, x, y)
+            d22 = row_pointer(fn, b, 22, x, y)
+            d23 = row_pointer(fn, b, 23, x, y)
+            d24 = row_pointer(fn, b, 24, x, y)
+            d25 = row_pointer(fn, b, 25, x, y)
+            d26 = row_pointer(fn, b, 26, x, y)
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -8852,68 +13920,33 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d3q27_bgk((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                        ev[18 + e] = o[9]
-                        ev[20 + e] = o[10]
-                        ev[22 + e] = o[11]
-                        ev[24 + e] = o[12]
-                        ev[26 + e] = o[13]
-                        ev[28 + e] = o[14]
-                        ev[30 + e] = o[15]
-                        ev[32 + e] = o[16]
-                        ev[34 + e] = o[17]
-                        ev[36 + e] = o[18]
-                        ev[38 + e] = o[19]
-                        ev[40 + e] = o[20]
-                        ev[42 + e] = o[21]
-                        ev[44 + e] = o[22]
-                        ev[46 + e] = o[23]
-                        ev[48 + e] = o[24]
-                        ev[50 + e] = o[25]
-                        ev[52 + e] = o[26]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                        d19[z] = o[19]
-                        d20[z] = o[20]
-                        d21[z] = o[21]
-                        d22[z] = o[22]
-                        d23[z] = o[23]
-                        d24[z] = o[24]
-                        d25[z] = o[25]
-                        d26[z] = o[26]
-            if stream:
-                stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
-                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+                    d19[z] = o[19]
+                    d20[z] = o[20]
+                    d21[z] = o[21]
+                    d22[z] = o[22]
+                    d23[z] = o[23]
+                    d24[z] = o[24]
+                    d25[z] = o[25]
+                    d26[z] = o[26]
 
 
 @njit(**_CELL_OPTS)
@@ -9525,8 +14558,8 @@ def stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
 
 
 @njit(parallel=True, **_OPTS)
-def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d3q27_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q27 trt (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -9577,8 +14610,7 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -9652,14 +14684,1331 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d3q27_trt_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z], fo[b, 9, x, y, z], fo[b, 10, x, y, z], fo[b, 11, x, y, z], fo[b, 12, x, y, z], fo[b, 13, x, y, z], fo[b, 14, x, y, z], fo[b, 15, x, y, z], fo[b, 16, x, y, z], fo[b, 17, x, y, z], fo[b, 18, x, y, z], fo[b, 19, x, y, z], fo[b, 20, x, y, z], fo[b, 21, x, y, z], fo[b, 22, x, y, z], fo[b, 23, x, y, z], fo[b, 24, x, y, z], fo[b, 25, x, y, z], fo[b, 26, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    h9 = fo[b, 9, x, y, z]
+                    h10 = fo[b, 10, x, y, z]
+                    h11 = fo[b, 11, x, y, z]
+                    h12 = fo[b, 12, x, y, z]
+                    h13 = fo[b, 13, x, y, z]
+                    h14 = fo[b, 14, x, y, z]
+                    h15 = fo[b, 15, x, y, z]
+                    h16 = fo[b, 16, x, y, z]
+                    h17 = fo[b, 17, x, y, z]
+                    h18 = fo[b, 18, x, y, z]
+                    h19 = fo[b, 19, x, y, z]
+                    h20 = fo[b, 20, x, y, z]
+                    h21 = fo[b, 21, x, y, z]
+                    h22 = fo[b, 22, x, y, z]
+                    h23 = fo[b, 23, x, y, z]
+                    h24 = fo[b, 24, x, y, z]
+                    h25 = fo[b, 25, x, y, z]
+                    h26 = fo[b, 26, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18 + h19 + h20 + h21 + h22 + h23 + h24 + h25 + h26
+                    nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18 + h19 + h20 + h21 + h22 - h23 - h24 - h25 - h26
+                    nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18 + h19 + h20 - h21 - h22 + h23 + h24 - h25 - h26
+                    nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17 + h19 - h20 + h21 - h22 + h23 - h24 + h25 - h26
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 1, 0)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v2 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z]
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                    nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v4 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (0, -1, 0)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v5 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z]
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                    -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (1, 1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                    nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    # link 9: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v9 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v9 = fo[b, 9, sx, sy, sz]
+                    # link 10: c = (1, -1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v10 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                    nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v10 = fo[b, 10, sx, sy, sz]
+                    # link 11: c = (0, 1, 1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v11 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                    nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v11 = fo[b, 11, sx, sy, sz]
+                    # link 12: c = (0, 1, -1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v12 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                    nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v12 = fo[b, 12, sx, sy, sz]
+                    # link 13: c = (0, -1, 1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v13 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                    -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v13 = fo[b, 13, sx, sy, sz]
+                    # link 14: c = (0, -1, -1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v14 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                    -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v14 = fo[b, 14, sx, sy, sz]
+                    # link 15: c = (-1, 1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v15 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                    -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v15 = fo[b, 15, sx, sy, sz]
+                    # link 16: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v16 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v16 = fo[b, 16, sx, sy, sz]
+                    # link 17: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v17 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v17 = fo[b, 17, sx, sy, sz]
+                    # link 18: c = (-1, -1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v18 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                    -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v18 = fo[b, 18, sx, sy, sz]
+                    # link 19: c = (1, 1, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v19 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v19 = anti_bounce_back(fo[b, 26, x, y, z], w[19], face_rho[bface],
+                                                    nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v19 = fo[b, 19, sx, sy, sz]
+                    # link 20: c = (1, 1, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v20 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v20 = anti_bounce_back(fo[b, 25, x, y, z], w[20], face_rho[bface],
+                                                    nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v20 = fo[b, 20, sx, sy, sz]
+                    # link 21: c = (1, -1, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v21 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v21 = anti_bounce_back(fo[b, 24, x, y, z], w[21], face_rho[bface],
+                                                    nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v21 = fo[b, 21, sx, sy, sz]
+                    # link 22: c = (1, -1, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v22 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v22 = anti_bounce_back(fo[b, 23, x, y, z], w[22], face_rho[bface],
+                                                    nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v22 = fo[b, 22, sx, sy, sz]
+                    # link 23: c = (-1, 1, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v23 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v23 = anti_bounce_back(fo[b, 22, x, y, z], w[23], face_rho[bface],
+                                                    -nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v23 = fo[b, 23, sx, sy, sz]
+                    # link 24: c = (-1, 1, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v24 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v24 = anti_bounce_back(fo[b, 21, x, y, z], w[24], face_rho[bface],
+                                                    -nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v24 = fo[b, 24, sx, sy, sz]
+                    # link 25: c = (-1, -1, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v25 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v25 = anti_bounce_back(fo[b, 20, x, y, z], w[25], face_rho[bface],
+                                                    -nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v25 = fo[b, 25, sx, sy, sz]
+                    # link 26: c = (-1, -1, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v26 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v26 = anti_bounce_back(fo[b, 19, x, y, z], w[26], face_rho[bface],
+                                                    -nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v26 = fo[b, 26, sx, sy, sz]
+                    if has_force:
+                        o = cell_d3q27_trt_f((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d3q27_trt((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), k)
                 else:
-                    o = cell_d3q27_trt((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d3q27_trt_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d3q27_trt((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -9716,9 +16065,59 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                     d24[z] = o[24]
                     d25[z] = o[25]
                     d26[z] = o[26]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = row_pointer(fn, b, 0, x, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            d10 = row_pointer(fn, b, 10, x, y)
+            d11 = row_pointer(fn, b, 11, x, y)
+            d12 = row_pointer(fn, b, 12, x, y)
+            d13 = row_pointer(fn, b, 13, x, y)
+            d14 = row_pointer(fn, b, 14, x, y)
+            d15 = row_pointer(fn, b, 15, x, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            d18 = row_pointer(fn, b, 18, x, y)
+            d19 = row_pointer(fn, b, 19, x, y)
+            d20 = row_pointer(fn, b, 20, x, y)
+            d21 = row_pointer(fn, b, 21, x, y)
+            d22 = row_pointer(fn, b, 22, x, y)
+            d23 = row_pointer(fn, b, 23, x, y)
+            d24 = row_pointer(fn, b, 24, x, y)
+            d25 = row_pointer(fn, b, 25, x, y)
+            d26 = row_pointer(fn, b, 26, x, y)
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -11037,68 +17436,33 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, 
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d3q27_trt((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                        ev[18 + e] = o[9]
-                        ev[20 + e] = o[10]
-                        ev[22 + e] = o[11]
-                        ev[24 + e] = o[12]
-                        ev[26 + e] = o[13]
-                        ev[28 + e] = o[14]
-                        ev[30 + e] = o[15]
-                        ev[32 + e] = o[16]
-                        ev[34 + e] = o[17]
-                        ev[36 + e] = o[18]
-                        ev[38 + e] = o[19]
-                        ev[40 + e] = o[20]
-                        ev[42 + e] = o[21]
-                        ev[44 + e] = o[22]
-                        ev[46 + e] = o[23]
-                        ev[48 + e] = o[24]
-                        ev[50 + e] = o[25]
-                        ev[52 + e] = o[26]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                        d19[z] = o[19]
-                        d20[z] = o[20]
-                        d21[z] = o[21]
-                        d22[z] = o[22]
-                        d23[z] = o[23]
-                        d24[z] = o[24]
-                        d25[z] = o[25]
-                        d26[z] = o[26]
-            if stream:
-                stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
-                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+                    d19[z] = o[19]
+                    d20[z] = o[20]
+                    d21[z] = o[21]
+                    d22[z] = o[22]
+                    d23[z] = o[23]
+                    d24[z] = o[24]
+                    d25[z] = o[25]
+                    d26[z] = o[26]
 
 
 @njit(**_CELL_OPTS)
@@ -11651,8 +18015,8 @@ def stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s
 
 
 @njit(parallel=True, **_OPTS)
-def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x, fu_y, fu_z, face_rho,
-        force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
     """Fused pull stream-collide step, D3Q27 rbgk_smagorinsky (generated)."""
     nb = fo.shape[0]
     nx = fo.shape[2]
@@ -11703,8 +18067,7 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            inner = rowflag[b, x, y] == ROW_INNER
-            stream = nt and not inner
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -11778,14 +18141,1331 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
-                if special and ntype[b, x, y, z] != FLUID:
+                t = ntype[b, x, y, z] if special else FLUID
+                if t != FLUID and not stream:
                     continue
-                zm = z - 1 if z > 0 else nz - 1
-                zp = z + 1 if z < nz - 1 else 0
-                if has_force:
-                    o = cell_d3q27_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                if t == SOLID:
+                    o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z], fo[b, 9, x, y, z], fo[b, 10, x, y, z], fo[b, 11, x, y, z], fo[b, 12, x, y, z], fo[b, 13, x, y, z], fo[b, 14, x, y, z], fo[b, 15, x, y, z], fo[b, 16, x, y, z], fo[b, 17, x, y, z], fo[b, 18, x, y, z], fo[b, 19, x, y, z], fo[b, 20, x, y, z], fo[b, 21, x, y, z], fo[b, 22, x, y, z], fo[b, 23, x, y, z], fo[b, 24, x, y, z], fo[b, 25, x, y, z], fo[b, 26, x, y, z],)
+                elif t != FLUID:
+                    h0 = fo[b, 0, x, y, z]
+                    h1 = fo[b, 1, x, y, z]
+                    h2 = fo[b, 2, x, y, z]
+                    h3 = fo[b, 3, x, y, z]
+                    h4 = fo[b, 4, x, y, z]
+                    h5 = fo[b, 5, x, y, z]
+                    h6 = fo[b, 6, x, y, z]
+                    h7 = fo[b, 7, x, y, z]
+                    h8 = fo[b, 8, x, y, z]
+                    h9 = fo[b, 9, x, y, z]
+                    h10 = fo[b, 10, x, y, z]
+                    h11 = fo[b, 11, x, y, z]
+                    h12 = fo[b, 12, x, y, z]
+                    h13 = fo[b, 13, x, y, z]
+                    h14 = fo[b, 14, x, y, z]
+                    h15 = fo[b, 15, x, y, z]
+                    h16 = fo[b, 16, x, y, z]
+                    h17 = fo[b, 17, x, y, z]
+                    h18 = fo[b, 18, x, y, z]
+                    h19 = fo[b, 19, x, y, z]
+                    h20 = fo[b, 20, x, y, z]
+                    h21 = fo[b, 21, x, y, z]
+                    h22 = fo[b, 22, x, y, z]
+                    h23 = fo[b, 23, x, y, z]
+                    h24 = fo[b, 24, x, y, z]
+                    h25 = fo[b, 25, x, y, z]
+                    h26 = fo[b, 26, x, y, z]
+                    hzero = h0 - h0
+                    nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18 + h19 + h20 + h21 + h22 + h23 + h24 + h25 + h26
+                    nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18 + h19 + h20 + h21 + h22 - h23 - h24 - h25 - h26
+                    nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18 + h19 + h20 - h21 - h22 + h23 + h24 - h25 - h26
+                    nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17 + h19 - h20 + h21 - h22 + h23 - h24 + h25 - h26
+                    nux = nm0 / nrho
+                    nuy = nm1 / nrho
+                    nuz = nm2 / nrho
+                    nusq = nux * nux + nuy * nuy + nuz * nuz
+                    v0 = h0
+                    # link 1: c = (1, 0, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z
+                    done = False
+                    v1 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z]
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                    nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v1 = fo[b, 1, sx, sy, sz]
+                    # link 2: c = (0, 1, 0)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v2 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z]
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                    nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v2 = fo[b, 2, sx, sy, sz]
+                    # link 3: c = (0, 0, 1)
+                    sx = x
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v3 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 2, x, y]
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                    nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v3 = fo[b, 3, sx, sy, sz]
+                    # link 4: c = (0, 0, -1)
+                    sx = x
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v4 = hzero
+                    if ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 2, x, y]
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                    -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v4 = fo[b, 4, sx, sy, sz]
+                    # link 5: c = (0, -1, 0)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v5 = hzero
+                    if ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z]
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                    -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v5 = fo[b, 5, sx, sy, sz]
+                    # link 6: c = (-1, 0, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z
+                    done = False
+                    v6 = hzero
+                    if ffa >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z]
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                    -nux, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                        else:
+                            v6 = fo[b, 6, sx, sy, sz]
+                    # link 7: c = (1, 1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v7 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                    nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v7 = fo[b, 7, sx, sy, sz]
+                    # link 8: c = (1, 0, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v8 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                    nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v8 = fo[b, 8, sx, sy, sz]
+                    # link 9: c = (1, 0, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v9 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                    nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v9 = fo[b, 9, sx, sy, sz]
+                    # link 10: c = (1, -1, 0)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v10 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                    nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v10 = fo[b, 10, sx, sy, sz]
+                    # link 11: c = (0, 1, 1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v11 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                    nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v11 = fo[b, 11, sx, sy, sz]
+                    # link 12: c = (0, 1, -1)
+                    sx = x
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v12 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                    nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v12 = fo[b, 12, sx, sy, sz]
+                    # link 13: c = (0, -1, 1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v13 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                    -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v13 = fo[b, 13, sx, sy, sz]
+                    # link 14: c = (0, -1, -1)
+                    sx = x
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v14 = hzero
+                    if ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                    -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v14 = fo[b, 14, sx, sy, sz]
+                    # link 15: c = (-1, 1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z
+                    done = False
+                    v15 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                    -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v15 = fo[b, 15, sx, sy, sz]
+                    # link 16: c = (-1, 0, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v16 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                    -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v16 = fo[b, 16, sx, sy, sz]
+                    # link 17: c = (-1, 0, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v17 = hzero
+                    if ffa >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                    -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v17 = fo[b, 17, sx, sy, sz]
+                    # link 18: c = (-1, -1, 0)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z
+                    done = False
+                    v18 = hzero
+                    if ffa >= 0 or ffb >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                    -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                        else:
+                            v18 = fo[b, 18, sx, sy, sz]
+                    # link 19: c = (1, 1, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v19 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v19 = anti_bounce_back(fo[b, 26, x, y, z], w[19], face_rho[bface],
+                                                    nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v19 = fo[b, 19, sx, sy, sz]
+                    # link 20: c = (1, 1, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v20 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v20 = anti_bounce_back(fo[b, 25, x, y, z], w[20], face_rho[bface],
+                                                    nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v20 = fo[b, 20, sx, sy, sz]
+                    # link 21: c = (1, -1, 1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v21 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v21 = anti_bounce_back(fo[b, 24, x, y, z], w[21], face_rho[bface],
+                                                    nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v21 = fo[b, 21, sx, sy, sz]
+                    # link 22: c = (1, -1, -1)
+                    sx = x - 1
+                    ffa = -1
+                    if sx < 0:
+                        if px:
+                            sx += nx
+                        else:
+                            ffa = 0
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v22 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v22 = anti_bounce_back(fo[b, 23, x, y, z], w[22], face_rho[bface],
+                                                    nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v22 = fo[b, 22, sx, sy, sz]
+                    # link 23: c = (-1, 1, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v23 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v23 = anti_bounce_back(fo[b, 22, x, y, z], w[23], face_rho[bface],
+                                                    -nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v23 = fo[b, 23, sx, sy, sz]
+                    # link 24: c = (-1, 1, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y - 1
+                    ffb = -1
+                    if sy < 0:
+                        if py:
+                            sy += ny
+                        else:
+                            ffb = 2
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v24 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v24 = anti_bounce_back(fo[b, 21, x, y, z], w[24], face_rho[bface],
+                                                    -nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v24 = fo[b, 24, sx, sy, sz]
+                    # link 25: c = (-1, -1, 1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z - 1
+                    ffc = -1
+                    if sz < 0:
+                        if pz:
+                            sz += nz
+                        else:
+                            ffc = 4
+                    done = False
+                    v25 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                            v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v25 = anti_bounce_back(fo[b, 20, x, y, z], w[25], face_rho[bface],
+                                                    -nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v25 = fo[b, 25, sx, sy, sz]
+                    # link 26: c = (-1, -1, -1)
+                    sx = x + 1
+                    ffa = -1
+                    if sx >= nx:
+                        if px:
+                            sx -= nx
+                        else:
+                            ffa = 1
+                    sy = y + 1
+                    ffb = -1
+                    if sy >= ny:
+                        if py:
+                            sy -= ny
+                        else:
+                            ffb = 3
+                    sz = z + 1
+                    ffc = -1
+                    if sz >= nz:
+                        if pz:
+                            sz -= nz
+                        else:
+                            ffc = 5
+                    done = False
+                    v26 = hzero
+                    if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                        best = 99
+                        bface = -1
+                        if ffa >= 0 and face_kind[ffa] < best:
+                            best = face_kind[ffa]
+                            bface = ffa
+                        if ffb >= 0 and face_kind[ffb] < best:
+                            best = face_kind[ffb]
+                            bface = ffb
+                        if ffc >= 0 and face_kind[ffc] < best:
+                            best = face_kind[ffc]
+                            bface = ffc
+                        if best == WALL or best == VELOCITY:
+                            cuw = hzero
+                            if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                                cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                            if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                                cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                            if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                                cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                            v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, cuw, b_k6)
+                            done = True
+                        elif best == PRESSURE:
+                            v26 = anti_bounce_back(fo[b, 19, x, y, z], w[26], face_rho[bface],
+                                                    -nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                            done = True
+                        else:  # outflow: pull from the node clamped into the domain
+                            sx = min(max(sx, 0), nx - 1)
+                            sy = min(max(sy, 0), ny - 1)
+                            sz = min(max(sz, 0), nz - 1)
+                    if not done:
+                        if ntype[b, sx, sy, sz] == SOLID:
+                            v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                        else:
+                            v26 = fo[b, 26, sx, sy, sz]
+                    if has_force:
+                        o = cell_d3q27_rbgk_smagorinsky_f((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), force[b, 0, x, y, z],
+                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)
+                    else:
+                        o = cell_d3q27_rbgk_smagorinsky((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), k)
                 else:
-                    o = cell_d3q27_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
+                    zm = z - 1 if z > 0 else nz - 1
+                    zp = z + 1 if z < nz - 1 else 0
+                    if has_force:
+                        o = cell_d3q27_rbgk_smagorinsky_f((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), g0[z], g1[z], g2[z], k)
+                    else:
+                        o = cell_d3q27_rbgk_smagorinsky((s0[z], s1[z], s2[z], s3[zm], s4[zp], s5[z], s6[z], s7[z], s8[zm], s9[zp], s10[z], s11[zm], s12[zp], s13[zm], s14[zp], s15[z], s16[zm], s17[zp], s18[z], s19[zm], s20[zp], s21[zm], s22[zp], s23[zm], s24[zp], s25[zm], s26[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -11842,9 +19522,59 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                     d24[z] = o[24]
                     d25[z] = o[25]
                     d26[z] = o[26]
-            if special:
-                zs = 1 if inner else max(nz - 1, 1)
-                for z in range(0, nz, zs):
+            if stream:
+                stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
+        if nt:
+            store_fence()
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            if rowflag[b, x, y] == ROW_PLAIN:
+                continue
+            inner = rowflag[b, x, y] == ROW_INNER
+            if nt and not inner:
+                continue
+            d0 = row_pointer(fn, b, 0, x, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            d9 = row_pointer(fn, b, 9, x, y)
+            d10 = row_pointer(fn, b, 10, x, y)
+            d11 = row_pointer(fn, b, 11, x, y)
+            d12 = row_pointer(fn, b, 12, x, y)
+            d13 = row_pointer(fn, b, 13, x, y)
+            d14 = row_pointer(fn, b, 14, x, y)
+            d15 = row_pointer(fn, b, 15, x, y)
+            d16 = row_pointer(fn, b, 16, x, y)
+            d17 = row_pointer(fn, b, 17, x, y)
+            d18 = row_pointer(fn, b, 18, x, y)
+            d19 = row_pointer(fn, b, 19, x, y)
+            d20 = row_pointer(fn, b, 20, x, y)
+            d21 = row_pointer(fn, b, 21, x, y)
+            d22 = row_pointer(fn, b, 22, x, y)
+            d23 = row_pointer(fn, b, 23, x, y)
+            d24 = row_pointer(fn, b, 24, x, y)
+            d25 = row_pointer(fn, b, 25, x, y)
+            d26 = row_pointer(fn, b, 26, x, y)
+            for seg in range(3):
+                za = 0
+                zc = 0
+                if seg == 0 and not nt:
+                    zc = 1
+                elif seg == 1 and inner:
+                    za = rowspan[b, x, y, 0]
+                    zc = rowspan[b, x, y, 1]
+                elif seg == 2 and not nt and nz > 1:
+                    za = nz - 1
+                    zc = nz
+                for z in range(za, zc):
                     t = ntype[b, x, y, z]
                     if t == FLUID:
                         continue
@@ -13163,68 +20893,33 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, usolid, face_kind, fu_x,
                                          force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                         else:
                             o = cell_d3q27_rbgk_smagorinsky((v0, v1, v2, v3, v4, v5, v6, v7, v8, v9, v10, v11, v12, v13, v14, v15, v16, v17, v18, v19, v20, v21, v22, v23, v24, v25, v26,), k)
-                    if stream:
-                        e = 0 if z == 0 else 1
-                        ev[0 + e] = o[0]
-                        ev[2 + e] = o[1]
-                        ev[4 + e] = o[2]
-                        ev[6 + e] = o[3]
-                        ev[8 + e] = o[4]
-                        ev[10 + e] = o[5]
-                        ev[12 + e] = o[6]
-                        ev[14 + e] = o[7]
-                        ev[16 + e] = o[8]
-                        ev[18 + e] = o[9]
-                        ev[20 + e] = o[10]
-                        ev[22 + e] = o[11]
-                        ev[24 + e] = o[12]
-                        ev[26 + e] = o[13]
-                        ev[28 + e] = o[14]
-                        ev[30 + e] = o[15]
-                        ev[32 + e] = o[16]
-                        ev[34 + e] = o[17]
-                        ev[36 + e] = o[18]
-                        ev[38 + e] = o[19]
-                        ev[40 + e] = o[20]
-                        ev[42 + e] = o[21]
-                        ev[44 + e] = o[22]
-                        ev[46 + e] = o[23]
-                        ev[48 + e] = o[24]
-                        ev[50 + e] = o[25]
-                        ev[52 + e] = o[26]
-                    else:
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                        d9[z] = o[9]
-                        d10[z] = o[10]
-                        d11[z] = o[11]
-                        d12[z] = o[12]
-                        d13[z] = o[13]
-                        d14[z] = o[14]
-                        d15[z] = o[15]
-                        d16[z] = o[16]
-                        d17[z] = o[17]
-                        d18[z] = o[18]
-                        d19[z] = o[19]
-                        d20[z] = o[20]
-                        d21[z] = o[21]
-                        d22[z] = o[22]
-                        d23[z] = o[23]
-                        d24[z] = o[24]
-                        d25[z] = o[25]
-                        d26[z] = o[26]
-            if stream:
-                stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
-                    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
-        if nt:
-            store_fence()
+                    d0[z] = o[0]
+                    d1[z] = o[1]
+                    d2[z] = o[2]
+                    d3[z] = o[3]
+                    d4[z] = o[4]
+                    d5[z] = o[5]
+                    d6[z] = o[6]
+                    d7[z] = o[7]
+                    d8[z] = o[8]
+                    d9[z] = o[9]
+                    d10[z] = o[10]
+                    d11[z] = o[11]
+                    d12[z] = o[12]
+                    d13[z] = o[13]
+                    d14[z] = o[14]
+                    d15[z] = o[15]
+                    d16[z] = o[16]
+                    d17[z] = o[17]
+                    d18[z] = o[18]
+                    d19[z] = o[19]
+                    d20[z] = o[20]
+                    d21[z] = o[21]
+                    d22[z] = o[22]
+                    d23[z] = o[23]
+                    d24[z] = o[24]
+                    d25[z] = o[25]
+                    d26[z] = o[26]
 
 
 STEP_KERNELS = {
