@@ -328,9 +328,12 @@ def test_checkpoint_round_trip_identical_actions_and_next_update(tmp_path) -> No
         np.testing.assert_array_equal(
             method.act(obs, deterministic=False), loaded.act(obs, deterministic=False)
         )
+    # each learner with its own trainer's update flags (the residual stage's pull towards the
+    # base is a loss on that trainer's policy and critic)
     kw = method._update_kwargs(method.stage_plan[2])
+    kw_loaded = loaded._update_kwargs(loaded.stage_plan[2])
     m1 = method.learner.update(method.buffer.sample(16), **kw)
-    m2 = loaded.learner.update(loaded.buffer.sample(16), **kw)
+    m2 = loaded.learner.update(loaded.buffer.sample(16), **kw_loaded)
     assert m1 == m2
     a, b = _snapshot(method), _snapshot(loaded)
     assert not _changed(a, b)
