@@ -97,19 +97,17 @@ def _last_step(metrics: Path) -> int | None:
     return None
 
 
-def _last_key(metrics: Path) -> str | None:
+def _last_keys(metrics: Path) -> set[str]:
+    """Keys of the rows of the last logged step (from the file's tail)."""
     try:
         with open(metrics, "rb") as fh:
             fh.seek(0, os.SEEK_END)
             fh.seek(max(0, fh.tell() - 4096))
             lines = fh.read().decode("utf-8", errors="replace").split("\n")[:-1]
     except OSError:
-        return None
-    for line in reversed(lines):
-        parts = line.split(",")
-        if len(parts) == 7 and parts[0].isdigit():
-            return parts[5]
-    return None
+        return set()
+    rows = [p for p in (line.split(",") for line in lines) if len(p) == 7 and p[0].isdigit()]
+    return {p[5] for p in rows if p[0] == rows[-1][0]} if rows else set()
 
 
 def _wait(proc: subprocess.Popen, timeout_s: float) -> int:
@@ -190,8 +188,8 @@ def _classify(run: Path | None, started_step: int, before: tuple | None) -> dict
     metrics = run / "metrics.csv"
     fresh = before is None or _stat(metrics) != before
     progress = _last_step(metrics) if fresh else started_step
-    key = _last_key(metrics) if fresh else None
-    switch = key in ("stage/end", "stage/start")
+    keys = _last_keys(metrics) if fresh else set()
+    switch = bool(keys & {"stage/end", "stage/start"})
     if writing:
         phase = "checkpoint write at a stage switch" if switch else "checkpoint write"
     elif switch:
