@@ -107,7 +107,10 @@ def train(
         if resume is not None:
             if config is not None or overrides:
                 fail("--resume takes the run folder's own config; drop CONFIG and --set")
-            run = TrainingRun.resume(resume, quiet=quiet)
+            run = TrainingRun.resume(
+                resume, quiet=quiet,
+                warn=lambda line: typer.secho(f"warning: {line}", err=True, fg=typer.colors.YELLOW),
+            )
         else:
             if config is None:
                 fail("give a CONFIG file (e.g. configs/jfc-tiny.yaml) or --resume DIR")
@@ -117,8 +120,6 @@ def train(
         fail(one_line(exc))
     except OSError as exc:  # the output folder cannot be written (full, read-only)
         fail(f"cannot write {exc.filename or out}: {exc.strerror or exc}", EXIT_WRITE_FAILED)
-    for line in run.warnings:
-        typer.secho(f"warning: {line}", err=True, fg=typer.colors.YELLOW)
     typer.echo(f"run folder: {run.run_dir}")
     info = run.run(final_eval=not no_final_eval)
     if info["status"] == "failed":

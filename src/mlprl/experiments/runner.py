@@ -44,6 +44,7 @@ import signal
 import tempfile
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -189,6 +190,7 @@ class TrainingRun:
         """Set when the run stopped because its folder could not be written: the message."""
         self._diverged_logged = 0
         self._episode_cuts = _episode_cuts()
+        self._warn: Callable[[str], None] | None = None
         # live state
         self._stop = False
         self._stage = (0, "base", 0)
@@ -257,8 +259,12 @@ class TrainingRun:
         return run
 
     @classmethod
-    def resume(cls, run_dir: str | Path, quiet: bool = False) -> TrainingRun:
-        """Reopen a run folder and load its newest complete checkpoint."""
+    def resume(
+        cls, run_dir: str | Path, quiet: bool = False, warn: Callable[[str], None] | None = None
+    ) -> TrainingRun:
+        """Reopen a run folder and load its newest good checkpoint; each damaged checkpoint
+        skipped is renamed ``damaged-*`` and reported by ``warn`` (one line; also kept in
+        :attr:`warnings`)."""
         from mlprl.rl.api import load_method
 
         run_dir = Path(run_dir)
@@ -266,6 +272,7 @@ class TrainingRun:
         config = load_config(run_dir / "config.yaml")
         apply_devices(config)
         run = cls(run_dir, config, quiet)
+        run._warn = warn
         run.store.clean_partial()
         _check_version(run.store, run_dir)
         damaged: list[str] = []
@@ -321,7 +328,10 @@ class TrainingRun:
         except OSError as exc:
             where = f"left in place ({exc.strerror})"
         then = f"resuming from {fallback.path.name}" if fallback is not None else "trying the previous one"
-        self.warnings.append(f"checkpoint {info.path.name} is damaged ({why}); {where}; {then}")
+        line = f"checkpoint {info.path.name} is damaged ({why}); {where}; {then}"
+        self.warnings.append(line)
+        if self._warn is not None:
+            self._warn(line)
 
     # ------------------------------------------------------------------ clocks
     def train_wall_s(self) -> float:
