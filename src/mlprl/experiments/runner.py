@@ -686,7 +686,7 @@ class TrainingRun:
 
 def _check_run_dir(run_dir: Path) -> None:
     if not run_dir.is_dir():
-        raise ValueError(f"run folder {str(run_dir)!r} does not exist")
+        raise ValueError(f"run folder {str(run_dir)!r} does not exist (not a run folder)")
     if not (run_dir / "config.yaml").is_file():
         raise ValueError(f"{str(run_dir)!r} is not a run folder (no config.yaml)")
 
