@@ -8,11 +8,14 @@ collision (:mod:`mlprl.lbm.codegen` -> :mod:`mlprl.lbm.kernels_generated`); for 
 1. pulls and collides the row, ``f_new[i, x, y, z] = C(f_old[i, x - c_i])``, in one loop over
    ``z`` that LLVM vectorises (source rows wrap on periodic axes, are clamped otherwise; at the
    row ends ``z`` wraps, which is exact for FLUID nodes);
-2. in rows holding a non-plain node, redoes every non-FLUID node on the scalar path (end nodes
-   inline, through the node-value function, so that rows whose only such nodes are the two end
-   nodes keep the vector and streaming paths):
-   :func:`gather_node` or :func:`fix_node` (links whose source is solid or outside a non-periodic
-   face get the boundary rule of :mod:`mlprl.lbm.cell`), then the same cell function;
+2. in rows holding a non-plain node (row flags ``ROW_ENDS`` / ``ROW_INNER`` with the span of the
+   inner ones, from :func:`refresh_flags`), redoes every non-FLUID node with the boundary gather
+   generated inline and unrolled per link (:func:`mlprl.lbm.codegen._fix_lines`: the rules of
+   :func:`fix_node`, links whose source is solid or outside a non-periodic face get the boundary
+   rule of :mod:`mlprl.lbm.cell`), then the same cell function: a streaming row's end nodes
+   through its end-node slots, the inner ones after the chunk's store fence, so every row
+   streams. :func:`fix_node` / :func:`gather_node` are the per-node form of the same rules
+   (the CUDA kernels' node function);
 3. leaves solid nodes' populations unchanged (they are never read by fluid nodes).
 
 The same link rules are written, vectorised, in :mod:`mlprl.lbm.reference` (the test oracle) and,
