@@ -37,6 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mlprl.rl.checkpoint import sha256_file
+
 METRIC_COLUMNS = ("step", "wall_s", "lattice_updates", "stage", "level", "key", "value")
 """Columns of ``metrics.csv`` (long format: one scalar per row, like TensorBoard)."""
 
@@ -112,14 +114,6 @@ def atomic_write_text(path: str | Path, text: str) -> None:
 def atomic_write_json(path: str | Path, obj: Any) -> None:
     """Atomically write ``obj`` as indented JSON."""
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
-
-
-def _sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _write_delay() -> None:
@@ -308,7 +302,7 @@ class CheckpointStore:
             state = dict(runner_state, step=int(step), reason=reason, written=time.time())
             manifest = tmp / "method" / "manifest.json"
             if manifest.is_file():
-                state["manifest_sha256"] = _sha256_file(manifest)
+                state["manifest_sha256"] = sha256_file(manifest)
             state["checksum"] = _state_digest(state)
             _write_delay()
             atomic_write_json(tmp / self.RUNNER_FILE, state)
@@ -362,7 +356,7 @@ class CheckpointStore:
         manifest = info.path / "method" / "manifest.json"
         if not manifest.is_file():
             return "method/manifest.json is missing"
-        if "manifest_sha256" in state and _sha256_file(manifest) != state["manifest_sha256"]:
+        if "manifest_sha256" in state and sha256_file(manifest) != state["manifest_sha256"]:
             return "method/manifest.json does not match its sha256 in runner.json"
         try:
             verify_checkpoint(info.path / "method")
