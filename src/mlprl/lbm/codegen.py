@@ -283,13 +283,13 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
     loads) and updated by the ``noalias`` function of :func:`row_source`, the ends inline.
 
     ``inline_boundary`` (default: 2-D lattices only) says how the non-FLUID nodes are updated.
-    True: with the unrolled boundary gather of :func:`_fix_lines` written into the kernel
-    (twice: a streaming row's end nodes, and a second pass over the chunk's rows after its store
-    fence), so that every row streams and no node pays a call. False: rows holding a non-FLUID
-    node stay on the plain path and those nodes go through the node function ``node_<tag>``
-    (one call per node). The inline gather of the 19 / 27 links of a 3-D lattice, emitted twice
-    per kernel, multiplies the 3-D kernels' compile time (measured in docs/performance-jet.md),
-    while 3-D grids have few boundary nodes per row.
+    True: by the serial special-node pass :func:`fix_rows_source` (the unrolled boundary gather
+    of :func:`_fix_lines`, no call per node), called once per chunk after the chunk's store
+    fence, so that every row streams; the module emits that pass for 2-D lattices. False: rows
+    holding a non-FLUID node stay on the plain path and those nodes go through the node
+    function ``node_<tag>`` (one call per node); 3-D grids have few boundary nodes per row.
+    (The gather once lived inside the parallel kernel, twice: numba's compile time of a
+    parallel kernel grows steeply with its body, about 120 s of CPU per D2Q9 variant then.)
     """
     if mode not in ("rows", "restrict"):
         raise ValueError(f"mode must be 'rows' or 'restrict', got {mode!r}")
@@ -316,12 +316,6 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
          "         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],",
          f"         w[{wfirst[0]}], w[{wfirst[1]}], w[{wfirst[2]}], w[{wfirst[3]}])",
          "    zero = prm[P_ZERO]"]
-    if inline:
-        L += ["    b_one = prm[P_ONE]",
-              "    b_two = prm[P_TWO]",
-              "    b_k45 = prm[P_K45]",
-              "    b_k15 = prm[P_K15]",
-              "    b_k6 = prm[P_K6]"]
     L += ["    nrows = nb * nx * ny",
           # streaming (non-temporal) stores: whole aligned lines, large grids only
           "    cpl = LINE_BYTES // fn.itemsize",
@@ -386,9 +380,13 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
         return ([f"{e}    if stream:"] + [f"{e}        ev[{2 * i} + e] = o[{i}]" for i in range(q)]
                 + [f"{e}    else:"] + [f"{e}        {store.format(i=i)} = o[{i}]" for i in range(q)])
 
-    def ends_by_node(indent: str, store: str) -> list[str]:
-        # The row's two end nodes when the boundary gather is not inline: FLUID end nodes
-        # (z neighbours wrap), the others left to the node-function pass below.
+    def ends(indent: str, store: str) -> list[str]:
+        # The row's two end nodes: FLUID end nodes here (no solid source and no link through a
+        # non-periodic face, so their z neighbours wrap), updated inline (a call of the node
+        # function would pay atomic reference-count updates of its array arguments, on cache
+        # lines that all threads share); the others are left to the special-node pass below.
+        # (A streaming row's slot of a non-FLUID end node streams a stale value, which that
+        # pass overwrites after the chunk's store fence.)
         e = indent
         out = [f"{e}for e in range(2 if nz > 1 else 1):",
                f"{e}    z = 0 if e == 0 else nz - 1",
@@ -400,41 +398,6 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
                f"{e}        o = {cell}_f(({loads('zm', 'zp')},), g0[z], g1[z], g2[z], k)",
                f"{e}    else:",
                f"{e}        o = {cell}(({loads('zm', 'zp')},), k)"]
-        return out + end_store(e, store)
-
-    def ends(indent: str, store: str) -> list[str]:
-        if not inline:
-            return ends_by_node(indent, store)
-        # The row's two end nodes: a FLUID end node has no solid source
-        # and no link through a non-periodic face, so its z neighbours wrap; it is updated
-        # inline (a call of the node function would pay atomic reference-count updates of its
-        # array arguments, on cache lines that all threads share). Non-FLUID end nodes of a
-        # streaming row are done here too, with the boundary gather (their values go through
-        # the row's end-node slots, so no plain store meets the row's streamed lines); on the
-        # plain path they are left to the special-node pass below.
-        e = indent
-        pops = ", ".join(f"v{i}" for i in range(q))
-        out = [f"{e}for e in range(2 if nz > 1 else 1):",
-               f"{e}    z = 0 if e == 0 else nz - 1",
-               f"{e}    t = ntype[b, x, y, z] if special else FLUID",
-               f"{e}    if t != FLUID and not stream:",
-               f"{e}        continue",
-               f"{e}    if t == SOLID:",
-               f"{e}        o = (" + ", ".join(f"fo[b, {i}, x, y, z]" for i in range(q)) + ",)",
-               f"{e}    elif t != FLUID:"]
-        out += _fix_lines(lat, e + "        ")
-        out += [f"{e}        if has_force:",
-                f"{e}            o = {cell}_f(({pops},), force[b, 0, x, y, z],",
-                f"{e}                         force[b, 1, x, y, z], force[b, 2, x, y, z], k)",
-                f"{e}        else:",
-                f"{e}            o = {cell}(({pops},), k)",
-                f"{e}    else:",
-                f"{e}        zm = z - 1 if z > 0 else nz - 1",
-                f"{e}        zp = z + 1 if z < nz - 1 else 0",
-                f"{e}        if has_force:",
-                f"{e}            o = {cell}_f(({loads('zm', 'zp')},), g0[z], g1[z], g2[z], k)",
-                f"{e}        else:",
-                f"{e}            o = {cell}(({loads('zm', 'zp')},), k)"]
         return out + end_store(e, store)
 
     if not ptrs:
@@ -501,56 +464,79 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
         return "\n".join(L) + "\n"
     L += [
           # this thread's streaming stores reach memory before the next step reads them (and
-          # before the special nodes' plain stores below)
+          # before the special nodes' plain stores of the pass below)
           "        if nt:",
-          "            store_fence()"]
-    # rows holding non-FLUID nodes: those nodes in a second pass over the chunk's rows, after the
-    # chunk's streaming stores are fenced (so that every row streams, and the plain stores of a
-    # node's values land after the row's non-temporal ones), inline (no call: a call would pay
-    # atomic reference-count updates of its array arguments per node). Plain path: ROW_ENDS
-    # rows visit z = 0 and nz - 1 only, ROW_INNER rows every node; streaming rows (end nodes
-    # done above) the inner nodes of ROW_INNER rows. SOLID nodes keep their populations; the
-    # others get the unrolled boundary gather (:func:`_fix_lines`) and the cell function.
+          "            store_fence()",
+          # rows holding non-FLUID nodes: those nodes in a second pass over the chunk's rows, one
+          # call per chunk of :func:`fix_rows_source`'s function (a separate, serial function:
+          # kept out of the parallel kernel, whose compile time grows steeply with its size)
+          f"        fix_rows_{tag}(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,",
+          "                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)"]
+    return "\n".join(L) + "\n"
+
+
+def fix_rows_source(name: str, model: str) -> str:
+    """Source of the special-node pass of the inline-boundary step kernel, over rows r0 .. r1-1.
+
+    The non-FLUID nodes of the rows holding any (row flags ``ROW_ENDS``: ``z = 0`` and
+    ``nz - 1`` only; ``ROW_INNER``: also the row's span), after the chunk's streaming stores are
+    fenced, so that every row streams and a node's plain stores land after the row's
+    non-temporal ones. SOLID nodes keep their populations; the others get the unrolled boundary
+    gather (:func:`_fix_lines`, inline: no call per node, which would pay atomic reference-count
+    updates of its array arguments) and the cell function. Called once per chunk by the step
+    kernel of :func:`kernel_source`.
+    """
+    lat = get_lattice(name)
+    q = lat.q
+    tag = f"{name.lower()}_{model}"
+    cell = f"cell_{tag}"
     pops = ", ".join(f"v{i}" for i in range(q))
-    L += ["        for r in range(r0, r1):",
-          "            b = r // (nx * ny)",
-          "            x = (r // ny) % nx",
-          "            y = r % ny",
-          "            if rowflag[b, x, y] == ROW_PLAIN:",
-          "                continue",
-          "            inner = rowflag[b, x, y] == ROW_INNER",
-          "            if nt and not inner:",
-          "                continue"]
-    if ptrs:
-        L += [f"            d{i} = row_pointer(fn, b, {i}, x, y)" for i in range(q)]
-    else:
-        L += [f"            d{i} = fn[b, {i}, x, y]" for i in range(q)]
-    # three segments: the first end node (plain path), the inner span, the last end node
-    L += ["            for seg in range(3):",
-          "                za = 0",
-          "                zc = 0",
-          "                if seg == 0 and not nt:",
-          "                    zc = 1",
-          "                elif seg == 1 and inner:",
-          "                    za = rowspan[b, x, y, 0]",
-          "                    zc = rowspan[b, x, y, 1]",
-          "                elif seg == 2 and not nt and nz > 1:",
-          "                    za = nz - 1",
-          "                    zc = nz",
-          "                for z in range(za, zc):",
-          "                    t = ntype[b, x, y, z]",
-          "                    if t == FLUID:",
-          "                        continue",
-          "                    if t == SOLID:",
-          "                        o = (" + ", ".join(f"fo[b, {i}, x, y, z]" for i in range(q)) + ",)",
-          "                    else:"]
-    L += _fix_lines(lat, " " * 24)
-    L += ["                        if has_force:",
-          f"                            o = {cell}_f(({pops},), force[b, 0, x, y, z],",
-          "                                         force[b, 1, x, y, z], force[b, 2, x, y, z], k)",
-          "                        else:",
-          f"                            o = {cell}(({pops},), k)"]
-    L += [f"                    d{i}[z] = o[{i}]" for i in range(q)]
+    L = ["@njit(**_ROW_OPTS)",
+         f"def fix_rows_{tag}(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,",
+         "        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):",
+         f'    """Special-node pass of step_{tag}, rows r0 .. r1 - 1 (generated)."""',
+         "    nx = fo.shape[2]",
+         "    ny = fo.shape[3]",
+         "    nz = fo.shape[4]",
+         "    b_one = prm[P_ONE]",
+         "    b_two = prm[P_TWO]",
+         "    b_k45 = prm[P_K45]",
+         "    b_k15 = prm[P_K15]",
+         "    b_k6 = prm[P_K6]",
+         "    for r in range(r0, r1):",
+         "        b = r // (nx * ny)",
+         "        x = (r // ny) % nx",
+         "        y = r % ny",
+         "        if rowflag[b, x, y] == ROW_PLAIN:",
+         "            continue",
+         "        inner = rowflag[b, x, y] == ROW_INNER"]
+    L += [f"        d{i} = fn[b, {i}, x, y]" for i in range(q)]
+    # three segments: the first end node, the inner span, the last end node
+    L += ["        for seg in range(3):",
+          "            za = 0",
+          "            zc = 0",
+          "            if seg == 0:",
+          "                zc = 1",
+          "            elif seg == 1 and inner:",
+          "                za = rowspan[b, x, y, 0]",
+          "                zc = rowspan[b, x, y, 1]",
+          "            elif seg == 2 and nz > 1:",
+          "                za = nz - 1",
+          "                zc = nz",
+          "            for z in range(za, zc):",
+          "                t = ntype[b, x, y, z]",
+          "                if t == FLUID:",
+          "                    continue",
+          "                if t == SOLID:",
+          "                    o = (" + ", ".join(f"fo[b, {i}, x, y, z]" for i in range(q)) + ",)",
+          "                else:"]
+    L += _fix_lines(lat, " " * 20)
+    L += ["                    if has_force:",
+          f"                        o = {cell}_f(({pops},), force[b, 0, x, y, z],",
+          "                                     force[b, 1, x, y, z], force[b, 2, x, y, z], k)",
+          "                    else:",
+          f"                        o = {cell}(({pops},), k)"]
+    L += [f"                d{i}[z] = o[{i}]" for i in range(q)]
     return "\n".join(L) + "\n"
 
 
@@ -752,6 +738,8 @@ def module_source(mode=_mode) -> str:
             if mode(name) == "restrict":
                 parts.append("\n\n" + row_source(name, model))
             parts.append("\n\n" + stream_row_source(name, model))
+            if get_lattice(name).d == 2:
+                parts.append("\n\n" + fix_rows_source(name, model))
             parts.append("\n\n" + kernel_source(name, model, mode(name)))
     table = ["\n\nSTEP_KERNELS = {"]
     for name in LATTICE_NAMES:

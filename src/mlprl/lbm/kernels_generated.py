@@ -268,115 +268,52 @@ def stream_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         stream_line(d8, zl, buf, 256 + so)
 
 
-@njit(parallel=True, **_OPTS)
-def step_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
-        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
-    """Fused pull stream-collide step, D2Q9 bgk (generated)."""
-    nb = fo.shape[0]
+@njit(**_ROW_OPTS)
+def fix_rows_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d2q9_bgk, rows r0 .. r1 - 1 (generated)."""
     nx = fo.shape[2]
     ny = fo.shape[3]
     nz = fo.shape[4]
-    px = face_kind[0] == PERIODIC
-    py = face_kind[2] == PERIODIC
-    pz = face_kind[4] == PERIODIC
-    k = (prm[P_ONE], prm[P_K3], prm[P_K45], prm[P_K15], prm[P_K9], prm[P_HALF], prm[P_CS2],
-         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],
-         w[0], w[1], w[5], w[0])
-    zero = prm[P_ZERO]
     b_one = prm[P_ONE]
     b_two = prm[P_TWO]
     b_k45 = prm[P_K45]
     b_k15 = prm[P_K15]
     b_k6 = prm[P_K6]
-    nrows = nb * nx * ny
-    cpl = LINE_BYTES // fn.itemsize
-    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
-          and fn.size * fn.itemsize >= nt_min_bytes)
-    evs = np.empty((nchunks, 32), dtype=fo.dtype)
-    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
-    for ch in prange(nchunks):
-        tmp = np.empty((9, 1), dtype=fo.dtype)
-        ev = evs[ch]
-        evp = array_pointer(ev)
-        lbp = array_pointer(lbs[ch])
-        r0 = ch * nrows // nchunks
-        r1 = (ch + 1) * nrows // nchunks
-        for r in range(r0, r1):
-            b = r // (nx * ny)
-            x = (r // ny) % nx
-            y = r % ny
-            xm = x - 1
-            if xm < 0:
-                xm = nx - 1 if px else 0
-            xp = x + 1
-            if xp >= nx:
-                xp = 0 if px else nx - 1
-            ym = y - 1
-            if ym < 0:
-                ym = ny - 1 if py else 0
-            yp = y + 1
-            if yp >= ny:
-                yp = 0 if py else ny - 1
-            fb = b if has_force else 0
-            fxr = x if has_force else 0
-            fyr = y if has_force else 0
-            special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, y]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, xp, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, xm, y]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xm, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xp, y]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xp, y]
-            d8 = fn[b, 8, x, y]
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            if not stream:
-                if has_force:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_bgk_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
-                                         k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                else:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_bgk((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                t = ntype[b, x, y, z] if special else FLUID
-                if t != FLUID and not stream:
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
                     continue
                 if t == SOLID:
                     o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
-                elif t != FLUID:
+                else:
                     h0 = fo[b, 0, x, y, z]
                     h1 = fo[b, 1, x, y, z]
                     h2 = fo[b, 2, x, y, z]
@@ -741,13 +678,123 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
                                      force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                     else:
                         o = cell_d2q9_bgk((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+
+
+@njit(parallel=True, **_OPTS)
+def step_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+    """Fused pull stream-collide step, D2Q9 bgk (generated)."""
+    nb = fo.shape[0]
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    px = face_kind[0] == PERIODIC
+    py = face_kind[2] == PERIODIC
+    pz = face_kind[4] == PERIODIC
+    k = (prm[P_ONE], prm[P_K3], prm[P_K45], prm[P_K15], prm[P_K9], prm[P_HALF], prm[P_CS2],
+         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],
+         w[0], w[1], w[5], w[0])
+    zero = prm[P_ZERO]
+    nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 32), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
+    for ch in prange(nchunks):
+        tmp = np.empty((9, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
+        r0 = ch * nrows // nchunks
+        r1 = (ch + 1) * nrows // nchunks
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            xm = x - 1
+            if xm < 0:
+                xm = nx - 1 if px else 0
+            xp = x + 1
+            if xp >= nx:
+                xp = 0 if px else nx - 1
+            ym = y - 1
+            if ym < 0:
+                ym = ny - 1 if py else 0
+            yp = y + 1
+            if yp >= ny:
+                yp = 0 if py else ny - 1
+            fb = b if has_force else 0
+            fxr = x if has_force else 0
+            fyr = y if has_force else 0
+            special = rowflag[b, x, y] != ROW_PLAIN
+            stream = nt
+            s0 = fo[b, 0, x, y]
+            d0 = fn[b, 0, x, y]
+            s1 = fo[b, 1, xm, y]
+            d1 = fn[b, 1, x, y]
+            s2 = fo[b, 2, x, y]
+            d2 = fn[b, 2, x, y]
+            s3 = fo[b, 3, x, y]
+            d3 = fn[b, 3, x, y]
+            s4 = fo[b, 4, xp, y]
+            d4 = fn[b, 4, x, y]
+            s5 = fo[b, 5, xm, y]
+            d5 = fn[b, 5, x, y]
+            s6 = fo[b, 6, xm, y]
+            d6 = fn[b, 6, x, y]
+            s7 = fo[b, 7, xp, y]
+            d7 = fn[b, 7, x, y]
+            s8 = fo[b, 8, xp, y]
+            d8 = fn[b, 8, x, y]
+            g0 = force[fb, 0, fxr, fyr]
+            g1 = force[fb, 1, fxr, fyr]
+            g2 = force[fb, 2, fxr, fyr]
+            if not stream:
+                if has_force:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_bgk_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
+                                         k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
                 else:
-                    zm = z - 1 if z > 0 else nz - 1
-                    zp = z + 1 if z < nz - 1 else 0
-                    if has_force:
-                        o = cell_d2q9_bgk_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
-                    else:
-                        o = cell_d2q9_bgk((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_bgk((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d2q9_bgk_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d2q9_bgk((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -794,415 +841,8 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
                     pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
         if nt:
             store_fence()
-        for r in range(r0, r1):
-            b = r // (nx * ny)
-            x = (r // ny) % nx
-            y = r % ny
-            if rowflag[b, x, y] == ROW_PLAIN:
-                continue
-            inner = rowflag[b, x, y] == ROW_INNER
-            if nt and not inner:
-                continue
-            d0 = fn[b, 0, x, y]
-            d1 = fn[b, 1, x, y]
-            d2 = fn[b, 2, x, y]
-            d3 = fn[b, 3, x, y]
-            d4 = fn[b, 4, x, y]
-            d5 = fn[b, 5, x, y]
-            d6 = fn[b, 6, x, y]
-            d7 = fn[b, 7, x, y]
-            d8 = fn[b, 8, x, y]
-            for seg in range(3):
-                za = 0
-                zc = 0
-                if seg == 0 and not nt:
-                    zc = 1
-                elif seg == 1 and inner:
-                    za = rowspan[b, x, y, 0]
-                    zc = rowspan[b, x, y, 1]
-                elif seg == 2 and not nt and nz > 1:
-                    za = nz - 1
-                    zc = nz
-                for z in range(za, zc):
-                    t = ntype[b, x, y, z]
-                    if t == FLUID:
-                        continue
-                    if t == SOLID:
-                        o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
-                    else:
-                        h0 = fo[b, 0, x, y, z]
-                        h1 = fo[b, 1, x, y, z]
-                        h2 = fo[b, 2, x, y, z]
-                        h3 = fo[b, 3, x, y, z]
-                        h4 = fo[b, 4, x, y, z]
-                        h5 = fo[b, 5, x, y, z]
-                        h6 = fo[b, 6, x, y, z]
-                        h7 = fo[b, 7, x, y, z]
-                        h8 = fo[b, 8, x, y, z]
-                        hzero = h0 - h0
-                        nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8
-                        nm0 = h1 - h4 + h5 + h6 - h7 - h8
-                        nm1 = hzero
-                        nm2 = h2 - h3 + h5 - h6 + h7 - h8
-                        nux = nm0 / nrho
-                        nuy = nm1 / nrho
-                        nuz = nm2 / nrho
-                        nusq = nux * nux + nuy * nuy + nuz * nuz
-                        v0 = h0
-                        # link 1: c = (1, 0, 0)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z
-                        done = False
-                        v1 = hzero
-                        if ffa >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z]
-                                v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v1 = anti_bounce_back(fo[b, 4, x, y, z], w[1], face_rho[bface],
-                                                        nux, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
-                            else:
-                                v1 = fo[b, 1, sx, sy, sz]
-                        # link 2: c = (0, 0, 1)
-                        sx = x
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v2 = hzero
-                        if ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 2, x, y]
-                                v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v2 = anti_bounce_back(fo[b, 3, x, y, z], w[2], face_rho[bface],
-                                                        nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v2 = fo[b, 2, sx, sy, sz]
-                        # link 3: c = (0, 0, -1)
-                        sx = x
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v3 = hzero
-                        if ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 2, x, y]
-                                v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v3 = anti_bounce_back(fo[b, 2, x, y, z], w[3], face_rho[bface],
-                                                        -nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v3 = fo[b, 3, sx, sy, sz]
-                        # link 4: c = (-1, 0, 0)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z
-                        done = False
-                        v4 = hzero
-                        if ffa >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z]
-                                v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v4 = anti_bounce_back(fo[b, 1, x, y, z], w[4], face_rho[bface],
-                                                        -nux, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
-                            else:
-                                v4 = fo[b, 4, sx, sy, sz]
-                        # link 5: c = (1, 0, 1)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v5 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
-                                v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v5 = anti_bounce_back(fo[b, 8, x, y, z], w[5], face_rho[bface],
-                                                        nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v5 = fo[b, 5, sx, sy, sz]
-                        # link 6: c = (1, 0, -1)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v6 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
-                                v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v6 = anti_bounce_back(fo[b, 7, x, y, z], w[6], face_rho[bface],
-                                                        nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v6 = fo[b, 6, sx, sy, sz]
-                        # link 7: c = (-1, 0, 1)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v7 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
-                                v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v7 = anti_bounce_back(fo[b, 6, x, y, z], w[7], face_rho[bface],
-                                                        -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v7 = fo[b, 7, sx, sy, sz]
-                        # link 8: c = (-1, 0, -1)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v8 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
-                                v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v8 = anti_bounce_back(fo[b, 5, x, y, z], w[8], face_rho[bface],
-                                                        -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v8 = fo[b, 8, sx, sy, sz]
-                        if has_force:
-                            o = cell_d2q9_bgk_f((v0, v1, v2, v3, v4, v5, v6, v7, v8,), force[b, 0, x, y, z],
-                                         force[b, 1, x, y, z], force[b, 2, x, y, z], k)
-                        else:
-                            o = cell_d2q9_bgk((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+        fix_rows_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -1438,115 +1078,52 @@ def stream_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         stream_line(d8, zl, buf, 256 + so)
 
 
-@njit(parallel=True, **_OPTS)
-def step_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
-        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
-    """Fused pull stream-collide step, D2Q9 trt (generated)."""
-    nb = fo.shape[0]
+@njit(**_ROW_OPTS)
+def fix_rows_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d2q9_trt, rows r0 .. r1 - 1 (generated)."""
     nx = fo.shape[2]
     ny = fo.shape[3]
     nz = fo.shape[4]
-    px = face_kind[0] == PERIODIC
-    py = face_kind[2] == PERIODIC
-    pz = face_kind[4] == PERIODIC
-    k = (prm[P_ONE], prm[P_K3], prm[P_K45], prm[P_K15], prm[P_K9], prm[P_HALF], prm[P_CS2],
-         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],
-         w[0], w[1], w[5], w[0])
-    zero = prm[P_ZERO]
     b_one = prm[P_ONE]
     b_two = prm[P_TWO]
     b_k45 = prm[P_K45]
     b_k15 = prm[P_K15]
     b_k6 = prm[P_K6]
-    nrows = nb * nx * ny
-    cpl = LINE_BYTES // fn.itemsize
-    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
-          and fn.size * fn.itemsize >= nt_min_bytes)
-    evs = np.empty((nchunks, 32), dtype=fo.dtype)
-    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
-    for ch in prange(nchunks):
-        tmp = np.empty((9, 1), dtype=fo.dtype)
-        ev = evs[ch]
-        evp = array_pointer(ev)
-        lbp = array_pointer(lbs[ch])
-        r0 = ch * nrows // nchunks
-        r1 = (ch + 1) * nrows // nchunks
-        for r in range(r0, r1):
-            b = r // (nx * ny)
-            x = (r // ny) % nx
-            y = r % ny
-            xm = x - 1
-            if xm < 0:
-                xm = nx - 1 if px else 0
-            xp = x + 1
-            if xp >= nx:
-                xp = 0 if px else nx - 1
-            ym = y - 1
-            if ym < 0:
-                ym = ny - 1 if py else 0
-            yp = y + 1
-            if yp >= ny:
-                yp = 0 if py else ny - 1
-            fb = b if has_force else 0
-            fxr = x if has_force else 0
-            fyr = y if has_force else 0
-            special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, y]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, xp, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, xm, y]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xm, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xp, y]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xp, y]
-            d8 = fn[b, 8, x, y]
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            if not stream:
-                if has_force:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_trt_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
-                                         k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                else:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_trt((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                t = ntype[b, x, y, z] if special else FLUID
-                if t != FLUID and not stream:
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
                     continue
                 if t == SOLID:
                     o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
-                elif t != FLUID:
+                else:
                     h0 = fo[b, 0, x, y, z]
                     h1 = fo[b, 1, x, y, z]
                     h2 = fo[b, 2, x, y, z]
@@ -1911,13 +1488,123 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
                                      force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                     else:
                         o = cell_d2q9_trt((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+
+
+@njit(parallel=True, **_OPTS)
+def step_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+    """Fused pull stream-collide step, D2Q9 trt (generated)."""
+    nb = fo.shape[0]
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    px = face_kind[0] == PERIODIC
+    py = face_kind[2] == PERIODIC
+    pz = face_kind[4] == PERIODIC
+    k = (prm[P_ONE], prm[P_K3], prm[P_K45], prm[P_K15], prm[P_K9], prm[P_HALF], prm[P_CS2],
+         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],
+         w[0], w[1], w[5], w[0])
+    zero = prm[P_ZERO]
+    nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 32), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
+    for ch in prange(nchunks):
+        tmp = np.empty((9, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
+        r0 = ch * nrows // nchunks
+        r1 = (ch + 1) * nrows // nchunks
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            xm = x - 1
+            if xm < 0:
+                xm = nx - 1 if px else 0
+            xp = x + 1
+            if xp >= nx:
+                xp = 0 if px else nx - 1
+            ym = y - 1
+            if ym < 0:
+                ym = ny - 1 if py else 0
+            yp = y + 1
+            if yp >= ny:
+                yp = 0 if py else ny - 1
+            fb = b if has_force else 0
+            fxr = x if has_force else 0
+            fyr = y if has_force else 0
+            special = rowflag[b, x, y] != ROW_PLAIN
+            stream = nt
+            s0 = fo[b, 0, x, y]
+            d0 = fn[b, 0, x, y]
+            s1 = fo[b, 1, xm, y]
+            d1 = fn[b, 1, x, y]
+            s2 = fo[b, 2, x, y]
+            d2 = fn[b, 2, x, y]
+            s3 = fo[b, 3, x, y]
+            d3 = fn[b, 3, x, y]
+            s4 = fo[b, 4, xp, y]
+            d4 = fn[b, 4, x, y]
+            s5 = fo[b, 5, xm, y]
+            d5 = fn[b, 5, x, y]
+            s6 = fo[b, 6, xm, y]
+            d6 = fn[b, 6, x, y]
+            s7 = fo[b, 7, xp, y]
+            d7 = fn[b, 7, x, y]
+            s8 = fo[b, 8, xp, y]
+            d8 = fn[b, 8, x, y]
+            g0 = force[fb, 0, fxr, fyr]
+            g1 = force[fb, 1, fxr, fyr]
+            g2 = force[fb, 2, fxr, fyr]
+            if not stream:
+                if has_force:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_trt_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
+                                         k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
                 else:
-                    zm = z - 1 if z > 0 else nz - 1
-                    zp = z + 1 if z < nz - 1 else 0
-                    if has_force:
-                        o = cell_d2q9_trt_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
-                    else:
-                        o = cell_d2q9_trt((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_trt((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d2q9_trt_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d2q9_trt((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -1964,415 +1651,8 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
                     pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
         if nt:
             store_fence()
-        for r in range(r0, r1):
-            b = r // (nx * ny)
-            x = (r // ny) % nx
-            y = r % ny
-            if rowflag[b, x, y] == ROW_PLAIN:
-                continue
-            inner = rowflag[b, x, y] == ROW_INNER
-            if nt and not inner:
-                continue
-            d0 = fn[b, 0, x, y]
-            d1 = fn[b, 1, x, y]
-            d2 = fn[b, 2, x, y]
-            d3 = fn[b, 3, x, y]
-            d4 = fn[b, 4, x, y]
-            d5 = fn[b, 5, x, y]
-            d6 = fn[b, 6, x, y]
-            d7 = fn[b, 7, x, y]
-            d8 = fn[b, 8, x, y]
-            for seg in range(3):
-                za = 0
-                zc = 0
-                if seg == 0 and not nt:
-                    zc = 1
-                elif seg == 1 and inner:
-                    za = rowspan[b, x, y, 0]
-                    zc = rowspan[b, x, y, 1]
-                elif seg == 2 and not nt and nz > 1:
-                    za = nz - 1
-                    zc = nz
-                for z in range(za, zc):
-                    t = ntype[b, x, y, z]
-                    if t == FLUID:
-                        continue
-                    if t == SOLID:
-                        o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
-                    else:
-                        h0 = fo[b, 0, x, y, z]
-                        h1 = fo[b, 1, x, y, z]
-                        h2 = fo[b, 2, x, y, z]
-                        h3 = fo[b, 3, x, y, z]
-                        h4 = fo[b, 4, x, y, z]
-                        h5 = fo[b, 5, x, y, z]
-                        h6 = fo[b, 6, x, y, z]
-                        h7 = fo[b, 7, x, y, z]
-                        h8 = fo[b, 8, x, y, z]
-                        hzero = h0 - h0
-                        nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8
-                        nm0 = h1 - h4 + h5 + h6 - h7 - h8
-                        nm1 = hzero
-                        nm2 = h2 - h3 + h5 - h6 + h7 - h8
-                        nux = nm0 / nrho
-                        nuy = nm1 / nrho
-                        nuz = nm2 / nrho
-                        nusq = nux * nux + nuy * nuy + nuz * nuz
-                        v0 = h0
-                        # link 1: c = (1, 0, 0)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z
-                        done = False
-                        v1 = hzero
-                        if ffa >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z]
-                                v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v1 = anti_bounce_back(fo[b, 4, x, y, z], w[1], face_rho[bface],
-                                                        nux, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
-                            else:
-                                v1 = fo[b, 1, sx, sy, sz]
-                        # link 2: c = (0, 0, 1)
-                        sx = x
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v2 = hzero
-                        if ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 2, x, y]
-                                v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v2 = anti_bounce_back(fo[b, 3, x, y, z], w[2], face_rho[bface],
-                                                        nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v2 = fo[b, 2, sx, sy, sz]
-                        # link 3: c = (0, 0, -1)
-                        sx = x
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v3 = hzero
-                        if ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 2, x, y]
-                                v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v3 = anti_bounce_back(fo[b, 2, x, y, z], w[3], face_rho[bface],
-                                                        -nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v3 = fo[b, 3, sx, sy, sz]
-                        # link 4: c = (-1, 0, 0)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z
-                        done = False
-                        v4 = hzero
-                        if ffa >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z]
-                                v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v4 = anti_bounce_back(fo[b, 1, x, y, z], w[4], face_rho[bface],
-                                                        -nux, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
-                            else:
-                                v4 = fo[b, 4, sx, sy, sz]
-                        # link 5: c = (1, 0, 1)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v5 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
-                                v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v5 = anti_bounce_back(fo[b, 8, x, y, z], w[5], face_rho[bface],
-                                                        nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v5 = fo[b, 5, sx, sy, sz]
-                        # link 6: c = (1, 0, -1)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v6 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
-                                v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v6 = anti_bounce_back(fo[b, 7, x, y, z], w[6], face_rho[bface],
-                                                        nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v6 = fo[b, 6, sx, sy, sz]
-                        # link 7: c = (-1, 0, 1)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v7 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
-                                v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v7 = anti_bounce_back(fo[b, 6, x, y, z], w[7], face_rho[bface],
-                                                        -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v7 = fo[b, 7, sx, sy, sz]
-                        # link 8: c = (-1, 0, -1)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v8 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
-                                v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v8 = anti_bounce_back(fo[b, 5, x, y, z], w[8], face_rho[bface],
-                                                        -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v8 = fo[b, 8, sx, sy, sz]
-                        if has_force:
-                            o = cell_d2q9_trt_f((v0, v1, v2, v3, v4, v5, v6, v7, v8,), force[b, 0, x, y, z],
-                                         force[b, 1, x, y, z], force[b, 2, x, y, z], k)
-                        else:
-                            o = cell_d2q9_trt((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+        fix_rows_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -2597,115 +1877,52 @@ def stream_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         stream_line(d8, zl, buf, 256 + so)
 
 
-@njit(parallel=True, **_OPTS)
-def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
-        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
-    """Fused pull stream-collide step, D2Q9 rbgk_smagorinsky (generated)."""
-    nb = fo.shape[0]
+@njit(**_ROW_OPTS)
+def fix_rows_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d2q9_rbgk_smagorinsky, rows r0 .. r1 - 1 (generated)."""
     nx = fo.shape[2]
     ny = fo.shape[3]
     nz = fo.shape[4]
-    px = face_kind[0] == PERIODIC
-    py = face_kind[2] == PERIODIC
-    pz = face_kind[4] == PERIODIC
-    k = (prm[P_ONE], prm[P_K3], prm[P_K45], prm[P_K15], prm[P_K9], prm[P_HALF], prm[P_CS2],
-         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],
-         w[0], w[1], w[5], w[0])
-    zero = prm[P_ZERO]
     b_one = prm[P_ONE]
     b_two = prm[P_TWO]
     b_k45 = prm[P_K45]
     b_k15 = prm[P_K15]
     b_k6 = prm[P_K6]
-    nrows = nb * nx * ny
-    cpl = LINE_BYTES // fn.itemsize
-    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
-          and fn.size * fn.itemsize >= nt_min_bytes)
-    evs = np.empty((nchunks, 32), dtype=fo.dtype)
-    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
-    for ch in prange(nchunks):
-        tmp = np.empty((9, 1), dtype=fo.dtype)
-        ev = evs[ch]
-        evp = array_pointer(ev)
-        lbp = array_pointer(lbs[ch])
-        r0 = ch * nrows // nchunks
-        r1 = (ch + 1) * nrows // nchunks
-        for r in range(r0, r1):
-            b = r // (nx * ny)
-            x = (r // ny) % nx
-            y = r % ny
-            xm = x - 1
-            if xm < 0:
-                xm = nx - 1 if px else 0
-            xp = x + 1
-            if xp >= nx:
-                xp = 0 if px else nx - 1
-            ym = y - 1
-            if ym < 0:
-                ym = ny - 1 if py else 0
-            yp = y + 1
-            if yp >= ny:
-                yp = 0 if py else ny - 1
-            fb = b if has_force else 0
-            fxr = x if has_force else 0
-            fyr = y if has_force else 0
-            special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, y]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, xp, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, xm, y]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xm, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xp, y]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xp, y]
-            d8 = fn[b, 8, x, y]
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            if not stream:
-                if has_force:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
-                                         k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                else:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-            for e in range(2 if nz > 1 else 1):
-                z = 0 if e == 0 else nz - 1
-                t = ntype[b, x, y, z] if special else FLUID
-                if t != FLUID and not stream:
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
                     continue
                 if t == SOLID:
                     o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
-                elif t != FLUID:
+                else:
                     h0 = fo[b, 0, x, y, z]
                     h1 = fo[b, 1, x, y, z]
                     h2 = fo[b, 2, x, y, z]
@@ -3070,13 +2287,123 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kin
                                      force[b, 1, x, y, z], force[b, 2, x, y, z], k)
                     else:
                         o = cell_d2q9_rbgk_smagorinsky((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
+                d0[z] = o[0]
+                d1[z] = o[1]
+                d2[z] = o[2]
+                d3[z] = o[3]
+                d4[z] = o[4]
+                d5[z] = o[5]
+                d6[z] = o[6]
+                d7[z] = o[7]
+                d8[z] = o[8]
+
+
+@njit(parallel=True, **_OPTS)
+def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
+        face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
+    """Fused pull stream-collide step, D2Q9 rbgk_smagorinsky (generated)."""
+    nb = fo.shape[0]
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    px = face_kind[0] == PERIODIC
+    py = face_kind[2] == PERIODIC
+    pz = face_kind[4] == PERIODIC
+    k = (prm[P_ONE], prm[P_K3], prm[P_K45], prm[P_K15], prm[P_K9], prm[P_HALF], prm[P_CS2],
+         prm[P_TWO], prm[P_OMEGA], prm[P_OMEGA_MINUS], prm[P_TAU], prm[P_SMAG], prm[P_D3],
+         w[0], w[1], w[5], w[0])
+    zero = prm[P_ZERO]
+    nrows = nb * nx * ny
+    cpl = LINE_BYTES // fn.itemsize
+    nt = (nz % cpl == 0 and nz >= 2 * cpl and array_address(fn) % LINE_BYTES == 0
+          and fn.size * fn.itemsize >= nt_min_bytes)
+    evs = np.empty((nchunks, 32), dtype=fo.dtype)
+    lbs = np.empty((nchunks, 288), dtype=fo.dtype)
+    for ch in prange(nchunks):
+        tmp = np.empty((9, 1), dtype=fo.dtype)
+        ev = evs[ch]
+        evp = array_pointer(ev)
+        lbp = array_pointer(lbs[ch])
+        r0 = ch * nrows // nchunks
+        r1 = (ch + 1) * nrows // nchunks
+        for r in range(r0, r1):
+            b = r // (nx * ny)
+            x = (r // ny) % nx
+            y = r % ny
+            xm = x - 1
+            if xm < 0:
+                xm = nx - 1 if px else 0
+            xp = x + 1
+            if xp >= nx:
+                xp = 0 if px else nx - 1
+            ym = y - 1
+            if ym < 0:
+                ym = ny - 1 if py else 0
+            yp = y + 1
+            if yp >= ny:
+                yp = 0 if py else ny - 1
+            fb = b if has_force else 0
+            fxr = x if has_force else 0
+            fyr = y if has_force else 0
+            special = rowflag[b, x, y] != ROW_PLAIN
+            stream = nt
+            s0 = fo[b, 0, x, y]
+            d0 = fn[b, 0, x, y]
+            s1 = fo[b, 1, xm, y]
+            d1 = fn[b, 1, x, y]
+            s2 = fo[b, 2, x, y]
+            d2 = fn[b, 2, x, y]
+            s3 = fo[b, 3, x, y]
+            d3 = fn[b, 3, x, y]
+            s4 = fo[b, 4, xp, y]
+            d4 = fn[b, 4, x, y]
+            s5 = fo[b, 5, xm, y]
+            d5 = fn[b, 5, x, y]
+            s6 = fo[b, 6, xm, y]
+            d6 = fn[b, 6, x, y]
+            s7 = fo[b, 7, xp, y]
+            d7 = fn[b, 7, x, y]
+            s8 = fo[b, 8, xp, y]
+            d8 = fn[b, 8, x, y]
+            g0 = force[fb, 0, fxr, fyr]
+            g1 = force[fb, 1, fxr, fyr]
+            g2 = force[fb, 2, fxr, fyr]
+            if not stream:
+                if has_force:
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
+                                         k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
                 else:
-                    zm = z - 1 if z > 0 else nz - 1
-                    zp = z + 1 if z < nz - 1 else 0
-                    if has_force:
-                        o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
-                    else:
-                        o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
+                    for z in range(1, nz - 1):
+                        o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+                        d0[z] = o[0]
+                        d1[z] = o[1]
+                        d2[z] = o[2]
+                        d3[z] = o[3]
+                        d4[z] = o[4]
+                        d5[z] = o[5]
+                        d6[z] = o[6]
+                        d7[z] = o[7]
+                        d8[z] = o[8]
+            for e in range(2 if nz > 1 else 1):
+                z = 0 if e == 0 else nz - 1
+                if special and ntype[b, x, y, z] != FLUID:
+                    continue
+                zm = z - 1 if z > 0 else nz - 1
+                zp = z + 1 if z < nz - 1 else 0
+                if has_force:
+                    o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), g0[z], g1[z], g2[z], k)
+                else:
+                    o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[zm], s3[zp], s4[z], s5[zm], s6[zp], s7[zm], s8[zp],), k)
                 if stream:
                     ev[0 + e] = o[0]
                     ev[2 + e] = o[1]
@@ -3123,415 +2450,8 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kin
                     pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
         if nt:
             store_fence()
-        for r in range(r0, r1):
-            b = r // (nx * ny)
-            x = (r // ny) % nx
-            y = r % ny
-            if rowflag[b, x, y] == ROW_PLAIN:
-                continue
-            inner = rowflag[b, x, y] == ROW_INNER
-            if nt and not inner:
-                continue
-            d0 = fn[b, 0, x, y]
-            d1 = fn[b, 1, x, y]
-            d2 = fn[b, 2, x, y]
-            d3 = fn[b, 3, x, y]
-            d4 = fn[b, 4, x, y]
-            d5 = fn[b, 5, x, y]
-            d6 = fn[b, 6, x, y]
-            d7 = fn[b, 7, x, y]
-            d8 = fn[b, 8, x, y]
-            for seg in range(3):
-                za = 0
-                zc = 0
-                if seg == 0 and not nt:
-                    zc = 1
-                elif seg == 1 and inner:
-                    za = rowspan[b, x, y, 0]
-                    zc = rowspan[b, x, y, 1]
-                elif seg == 2 and not nt and nz > 1:
-                    za = nz - 1
-                    zc = nz
-                for z in range(za, zc):
-                    t = ntype[b, x, y, z]
-                    if t == FLUID:
-                        continue
-                    if t == SOLID:
-                        o = (fo[b, 0, x, y, z], fo[b, 1, x, y, z], fo[b, 2, x, y, z], fo[b, 3, x, y, z], fo[b, 4, x, y, z], fo[b, 5, x, y, z], fo[b, 6, x, y, z], fo[b, 7, x, y, z], fo[b, 8, x, y, z],)
-                    else:
-                        h0 = fo[b, 0, x, y, z]
-                        h1 = fo[b, 1, x, y, z]
-                        h2 = fo[b, 2, x, y, z]
-                        h3 = fo[b, 3, x, y, z]
-                        h4 = fo[b, 4, x, y, z]
-                        h5 = fo[b, 5, x, y, z]
-                        h6 = fo[b, 6, x, y, z]
-                        h7 = fo[b, 7, x, y, z]
-                        h8 = fo[b, 8, x, y, z]
-                        hzero = h0 - h0
-                        nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8
-                        nm0 = h1 - h4 + h5 + h6 - h7 - h8
-                        nm1 = hzero
-                        nm2 = h2 - h3 + h5 - h6 + h7 - h8
-                        nux = nm0 / nrho
-                        nuy = nm1 / nrho
-                        nuz = nm2 / nrho
-                        nusq = nux * nux + nuy * nuy + nuz * nuz
-                        v0 = h0
-                        # link 1: c = (1, 0, 0)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z
-                        done = False
-                        v1 = hzero
-                        if ffa >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z]
-                                v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v1 = anti_bounce_back(fo[b, 4, x, y, z], w[1], face_rho[bface],
-                                                        nux, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v1 = moving_bounce_back(fo[b, 4, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
-                            else:
-                                v1 = fo[b, 1, sx, sy, sz]
-                        # link 2: c = (0, 0, 1)
-                        sx = x
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v2 = hzero
-                        if ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 2, x, y]
-                                v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v2 = anti_bounce_back(fo[b, 3, x, y, z], w[2], face_rho[bface],
-                                                        nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v2 = moving_bounce_back(fo[b, 3, x, y, z], w[2], nrho, usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v2 = fo[b, 2, sx, sy, sz]
-                        # link 3: c = (0, 0, -1)
-                        sx = x
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v3 = hzero
-                        if ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 2, x, y]
-                                v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v3 = anti_bounce_back(fo[b, 2, x, y, z], w[3], face_rho[bface],
-                                                        -nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v3 = moving_bounce_back(fo[b, 2, x, y, z], w[3], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v3 = fo[b, 3, sx, sy, sz]
-                        # link 4: c = (-1, 0, 0)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z
-                        done = False
-                        v4 = hzero
-                        if ffa >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z]
-                                v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v4 = anti_bounce_back(fo[b, 1, x, y, z], w[4], face_rho[bface],
-                                                        -nux, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v4 = moving_bounce_back(fo[b, 1, x, y, z], w[4], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
-                            else:
-                                v4 = fo[b, 4, sx, sy, sz]
-                        # link 5: c = (1, 0, 1)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v5 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
-                                v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v5 = anti_bounce_back(fo[b, 8, x, y, z], w[5], face_rho[bface],
-                                                        nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v5 = moving_bounce_back(fo[b, 8, x, y, z], w[5], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v5 = fo[b, 5, sx, sy, sz]
-                        # link 6: c = (1, 0, -1)
-                        sx = x - 1
-                        ffa = -1
-                        if sx < 0:
-                            if px:
-                                sx += nx
-                            else:
-                                ffa = 0
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v6 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
-                                v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v6 = anti_bounce_back(fo[b, 7, x, y, z], w[6], face_rho[bface],
-                                                        nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v6 = moving_bounce_back(fo[b, 7, x, y, z], w[6], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v6 = fo[b, 6, sx, sy, sz]
-                        # link 7: c = (-1, 0, 1)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z - 1
-                        ffc = -1
-                        if sz < 0:
-                            if pz:
-                                sz += nz
-                            else:
-                                ffc = 4
-                        done = False
-                        v7 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
-                                v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v7 = anti_bounce_back(fo[b, 6, x, y, z], w[7], face_rho[bface],
-                                                        -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v7 = moving_bounce_back(fo[b, 6, x, y, z], w[7], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v7 = fo[b, 7, sx, sy, sz]
-                        # link 8: c = (-1, 0, -1)
-                        sx = x + 1
-                        ffa = -1
-                        if sx >= nx:
-                            if px:
-                                sx -= nx
-                            else:
-                                ffa = 1
-                        sy = y
-                        sz = z + 1
-                        ffc = -1
-                        if sz >= nz:
-                            if pz:
-                                sz -= nz
-                            else:
-                                ffc = 5
-                        done = False
-                        v8 = hzero
-                        if ffa >= 0 or ffc >= 0:
-                            best = 99
-                            bface = -1
-                            if ffa >= 0 and face_kind[ffa] < best:
-                                best = face_kind[ffa]
-                                bface = ffa
-                            if ffc >= 0 and face_kind[ffc] < best:
-                                best = face_kind[ffc]
-                                bface = ffc
-                            if best == WALL or best == VELOCITY:
-                                cuw = hzero
-                                if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
-                                    cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
-                                if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
-                                    cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
-                                v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, cuw, b_k6)
-                                done = True
-                            elif best == PRESSURE:
-                                v8 = anti_bounce_back(fo[b, 5, x, y, z], w[8], face_rho[bface],
-                                                        -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
-                                done = True
-                            else:  # outflow: pull from the node clamped into the domain
-                                sx = min(max(sx, 0), nx - 1)
-                                sy = min(max(sy, 0), ny - 1)
-                                sz = min(max(sz, 0), nz - 1)
-                        if not done:
-                            if ntype[b, sx, sy, sz] == SOLID:
-                                v8 = moving_bounce_back(fo[b, 5, x, y, z], w[8], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
-                            else:
-                                v8 = fo[b, 8, sx, sy, sz]
-                        if has_force:
-                            o = cell_d2q9_rbgk_smagorinsky_f((v0, v1, v2, v3, v4, v5, v6, v7, v8,), force[b, 0, x, y, z],
-                                         force[b, 1, x, y, z], force[b, 2, x, y, z], k)
-                        else:
-                            o = cell_d2q9_rbgk_smagorinsky((v0, v1, v2, v3, v4, v5, v6, v7, v8,), k)
-                    d0[z] = o[0]
-                    d1[z] = o[1]
-                    d2[z] = o[2]
-                    d3[z] = o[3]
-                    d4[z] = o[4]
-                    d5[z] = o[5]
-                    d6[z] = o[6]
-                    d7[z] = o[7]
-                    d8[z] = o[8]
+        fix_rows_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
