@@ -165,6 +165,32 @@ def test_a_killed_worker_is_restarted_and_its_episode_dropped() -> None:
     assert method.global_step == 120
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs two cores")
+def test_a_restarted_pinned_worker_keeps_its_own_core() -> None:
+    """A worker started after a loss is placed from the cores this process had before it was
+    pinned to the learner's: it gets the first worker's core again, not the learner's."""
+    from mlprl.rl.rollout import AsyncRollout, WorkerLost
+
+    before = os.sched_getaffinity(0)
+    ro = AsyncRollout(make_toy_ladder((6,), max_episode_steps=25),
+                      RolloutConfig(mode="async", pin_threads=True))
+    try:
+        ro.make(0).reset(seed=0)
+        learner, first = os.sched_getaffinity(0), os.sched_getaffinity(ro.worker_pid)
+        assert not learner & first
+        os.kill(ro.worker_pid, signal.SIGKILL)
+        with pytest.warns(RuntimeWarning, match="environment worker lost"):
+            with pytest.raises(WorkerLost):
+                ro.make(0).reset(seed=1)
+        ro.make(0).reset(seed=2)
+        assert os.sched_getaffinity(ro.worker_pid) == first
+        assert os.sched_getaffinity(0) == learner
+    finally:
+        ro.close()
+    assert os.sched_getaffinity(0) == before
+
+
 def test_core_split_is_disjoint_or_none() -> None:
     """Pinning: learner and worker cores never overlap; too few cores means no pinning."""
     assert core_split(1, 1, [0, 1]) == ({0}, {1})

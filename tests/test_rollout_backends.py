@@ -237,6 +237,21 @@ def test_pool_placement_pins_workers_to_disjoint_cores() -> None:
     assert pool_placement(2, 2, 1, [0, 1, 2, 3]) == (None, [{0, 1}, {2, 3}])
 
 
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="needs two cores")
+def test_bench_rollout_keeps_the_two_workers_on_two_cores() -> None:
+    """`mlprl bench rollout --workers 1,2`: the one-worker pool pins this process to its learner
+    core once started; the two-worker pool's workers must still get a core each (placed after
+    that, both were pinned to the learner's core and ran at half speed)."""
+    from mlprl.bench.rollout import run_rollout_bench
+
+    cpus = sorted(os.sched_getaffinity(0))
+    out = run_rollout_bench(env="toy", backend="subprocess", workers=(1, 2), steps=1, rounds=1)
+    two = out["worker_cpus"]["2"]
+    assert len(two) == 2 and all(len(c) == 1 for c in two) and two[0] != two[1]
+    assert sorted(os.sched_getaffinity(0)) == cpus  # closing the pools restores this process
+
+
 def test_rollout_config_names_the_bad_field() -> None:
     """Bad rollout settings are refused with the field and its allowed range."""
     with pytest.raises(ValueError, match="RolloutConfig.workers"):

@@ -116,6 +116,18 @@ def parse_workers(text: str) -> list[int]:
     return counts
 
 
+def _worker_cpus(pool, i: int) -> list[int] | None:
+    """The cores worker ``i`` of a subprocess pool may run on (None: not a worker process, or
+    not readable on this platform)."""
+    pid = pool.worker_pid(i)
+    if pid is None or not hasattr(os, "sched_getaffinity"):
+        return None
+    try:
+        return sorted(os.sched_getaffinity(pid))
+    except OSError:  # pragma: no cover - the worker is gone
+        return None
+
+
 def _sample(pool, handles: list, steps: int, rng: np.random.Generator) -> float:
     """Steps per second of one sample: ``steps`` rounds over every copy."""
     space = handles[0].action_space
@@ -201,11 +213,16 @@ def run_rollout_bench(env: str = "jfc", level: int = 2, backend: str = "subproce
     rng = np.random.default_rng(seed)
     samples: dict[int, list[float]] = {w: [] for w in workers}
     try:
+        # every pool is placed before any starts: a started subprocess pool pins this process
+        # to its learner cores, and a pool placed after that would see only those cores
         for w in workers:
             cfg = RolloutConfig(mode=backend, workers=w, sim_threads=sim_threads,
                                 worker_timeout_s=600.0, pin_threads=pin_threads)
             pools[w] = make_pool([factory], cfg)
+        cpus_of: dict[str, list] = {}
+        for w in workers:
             handles[w] = [pools[w].env(i, 0) for i in range(w)]
+            cpus_of[str(w)] = [_worker_cpus(pools[w], i) for i in range(w)]
             for h in handles[w]:
                 h.reset(seed=int(rng.integers(2**31 - 1)))
             _sample(pools[w], handles[w], WARMUP_STEPS, rng)
@@ -219,6 +236,7 @@ def run_rollout_bench(env: str = "jfc", level: int = 2, backend: str = "subproce
             ray.shutdown()
     result["env_steps_per_s"] = {str(w): statistics.median(samples[w]) for w in workers}
     result["samples"] = {str(w): samples[w] for w in workers}
+    result["worker_cpus"] = cpus_of
     base = result["env_steps_per_s"][str(workers[0])]
     result["speedup_over_first"] = {str(w): result["env_steps_per_s"][str(w)] / base
                                     for w in workers}

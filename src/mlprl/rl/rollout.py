@@ -140,7 +140,7 @@ def core_split(n_learner: int, n_worker: int, cpus: Sequence[int] | None = None)
             cpus = sorted(os.sched_getaffinity(0))
         except AttributeError:  # pragma: no cover - not Linux
             return None, None
-    cpus = list(cpus)
+    cpus = sorted(cpus)
     if len(cpus) < n_learner + n_worker:
         return None, None
     return set(cpus[:n_learner]), set(cpus[n_learner:n_learner + n_worker])
@@ -268,8 +268,11 @@ class AsyncRollout:
     def _start(self) -> None:
         learner_cpus, worker_cpus = (None, self._worker_cpus)
         if self.config.pin_threads and self._pin_learner:
+            # a restarted worker: this process is already pinned to the learner's cores, so
+            # the split is made from the cores it had before
             learner_cpus, worker_cpus = core_split(self.config.learner_threads,
-                                                   self.config.sim_threads)
+                                                   self.config.sim_threads,
+                                                   cpus=self._saved_affinity)
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_worker_main, name="mlprl-env-worker", daemon=True,

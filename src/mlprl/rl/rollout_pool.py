@@ -99,7 +99,7 @@ def pool_placement(
             cpus = sorted(os.sched_getaffinity(0))
         except AttributeError:  # pragma: no cover - not Linux
             return None, [None] * workers
-    cpus = list(cpus)
+    cpus = sorted(cpus)
     need = workers * sim_threads
     learner: set[int] | None = None
     if len(cpus) >= need + learner_threads:
