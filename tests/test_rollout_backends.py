@@ -365,3 +365,24 @@ def test_a_hung_worker_is_timed_out_restarted_and_its_episode_dropped(mode, tmp_
         rec = _record_run(method)
     assert method._pool.restarts == 1 and method.dropped_episodes == 1
     assert method.global_step == 40 and rec["steps"] == list(range(1, 41))
+
+
+def test_bench_train_modes_hold_one_update_per_transition() -> None:
+    """`mlprl bench train --modes serial,subprocess:2`: both modes time the same plan at UTD 1
+    (updates per timed transition within one round's rounding of 1), and a bad mode is an
+    error naming --modes."""
+    from pathlib import Path
+
+    from mlprl.bench.train import parse_mode, run_train_bench
+
+    toy = Path(__file__).resolve().parents[1] / "configs" / "toy.yaml"
+    out = run_train_bench(toy, level=0, steps=20, repeats=1, modes=["serial", "subprocess:2"])
+    for mode in ("serial", "subprocess:2"):
+        assert out[mode]["steps_per_s"] > 0
+        assert abs(out[mode]["updates_per_step"] - 1.0) <= 2 / 20
+    assert out["modes"]["subprocess:2"] == {"rollout": "subprocess", "workers": 2,
+                                            "learner_threads": 1}
+    assert parse_mode("async@2", 1)["learner_threads"] == 2
+    for bad in ("ray", "async:2", "subprocess:0", "serial@x"):
+        with pytest.raises(ValueError, match="--modes"):
+            parse_mode(bad, 1)

@@ -305,6 +305,7 @@ def bench_train(
     steps: int = typer.Option(300, "--steps", min=10, help="Timed control steps per sample."),
     repeats: int = typer.Option(3, "--repeats", min=1, help="Samples per mode (median)."),
     threads: int = typer.Option(1, "--threads", min=1, help="Threads of the simulation and of the learner, each."),
+    modes: str = typer.Option("serial,async", "--modes", help="Comma-separated: serial, async, subprocess:N, each optionally @T learner threads."),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
 ) -> None:
     """Training control steps per second, serial against async rollout, UTD 1, same run."""
@@ -312,7 +313,8 @@ def bench_train(
     from mlprl.experiments.config import ConfigError
 
     try:
-        result = run_train_bench(config, level=level, steps=steps, repeats=repeats, threads=threads)
+        result = run_train_bench(config, level=level, steps=steps, repeats=repeats, threads=threads,
+                                 modes=[m for m in modes.split(",") if m.strip()])
     except (ValueError, RuntimeError, ConfigError) as exc:
         fail(str(exc))
     emit(result, as_json, "training control steps per second")
