@@ -10,7 +10,13 @@ import pytest
 
 from mlprl.bodies.fish import link_volumes_m3, load_koi_no_fin
 from mlprl.envs.fish.env import FishCruisingEnv
-from mlprl.envs.fish.gaits import gait_action, steered, tail_beat, travelling_wave
+from mlprl.envs.fish.gaits import (
+    SteeringFilter,
+    gait_action,
+    steered,
+    tail_beat,
+    travelling_wave,
+)
 
 
 def test_default_fish_is_neutrally_buoyant_and_fishgym_masses_are_an_option():
@@ -60,3 +66,25 @@ def test_gait_specs_and_steering():
     assert np.all(steered(np.ones(4), np.array([0.0, 1.0, 1.0]), gain=1.0, sign=1.0) == 1.0)
     with pytest.raises(ValueError, match="gait"):
         gait_action("hop:1", 0)
+
+
+def test_steering_filter_is_a_circular_mean_of_the_target_direction():
+    """One step: the observation unchanged; two steps: the mean of the last two unit vectors
+    (ahead then left -> bearing 45 deg), targets behind do not wrap (mean of +-179.4 deg is
+    180 deg, not 0), the distance passes through, reset forgets."""
+    one = SteeringFilter(1)
+    t = np.array([0.6, 0.8, 1.5])
+    np.testing.assert_array_equal(one(t), t)
+    two = SteeringFilter(2)
+    two(np.array([1.0, 0.0, 2.0]))
+    out = two(np.array([0.0, 1.0, 1.9]))
+    np.testing.assert_allclose(out, [0.5, 0.5, 1.9])
+    a = steered(np.zeros(4), out, gain=0.3, sign=1.0)
+    np.testing.assert_allclose(a, 0.3 * np.pi / 4, rtol=1e-6)
+    np.testing.assert_allclose(two(np.array([0.0, 0.0, 1.0]))[:2], [0.0, 0.5])  # window of two
+    two.reset()
+    two(np.array([-1.0, 0.01, 1.0]))
+    behind = two(np.array([-1.0, -0.01, 1.0]))
+    assert abs(np.arctan2(behind[1], behind[0])) == pytest.approx(np.pi)
+    with pytest.raises(ValueError, match="steps"):
+        SteeringFilter(0)

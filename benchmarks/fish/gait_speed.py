@@ -4,11 +4,15 @@ Runs :func:`mlprl.envs.fish.gaits.tail_beat` open loop for ``--seconds`` (defaul
 at each requested LBM resolution of the ``cpu3`` ladder's set-up (1.2 m x 1.2 m x 0.4 m moving
 window; markers retracted by 0.5 cells from 50 cells/m on) and prints one JSON line per run:
 mean speed of the head's centre of mass over seconds 2 to the end (m/s and body lengths per
-second), the lateral drift and whether the run diverged.
+second), the lateral drift, whether the run diverged, the gait's mean action cost per control
+step ``S = sum_j |a_j|^0.5`` (s 2 to the end) and the break-even action-cost weight ``4 v / S``
+below which swimming straight at the target at that speed pays in FishGym's cruising reward.
 
     flock /tmp/mlprl-cpu.lock .venv/bin/python benchmarks/fish/gait_speed.py --cells 25 50
 
-(``--body-mass fishgym`` for FishGym's 8.43 kg fish, ``--interior`` to add the interior fluid's
+Gait specs (``--gait``, several at once) are :func:`mlprl.envs.fish.gaits.gait_action`'s: the
+amplitude is the profile or ``A`` (fractions of the 2 N m effort), the frequency ``/hold`` or
+``f``. (``--body-mass fishgym`` for FishGym's 8.43 kg fish, ``--interior`` to add the interior fluid's
 inertia, ``--added-mass-factor`` for the virtual-mass stabilisation's factor.)
 """
 
@@ -47,12 +51,14 @@ def measure(
     env.reset(seed=0)
     steps = int(round(seconds / env.control_dt_s))
     xy = [env.head_position_m.copy()]
+    root_sums = []
     diverged = False
     t0 = time.perf_counter()
     for k in range(steps):
         action = tail_beat(k, profile) if gait is None else gait_action(gait, k)
         _, _, terminated, _, info = env.step(action)
         xy.append(env.head_position_m.copy())
+        root_sums.append(float(np.sum(np.sqrt(np.abs(np.clip(action, -1.0, 1.0))))))
         if info["diverged"]:
             diverged = True
             break
@@ -81,6 +87,12 @@ def measure(
             lateral_m=round(float(d[1]), 4),
             x_at_1s_steps_m=[round(float(v), 4) for v in xy[:: int(1 / env.control_dt_s), 0]],
         )
+        # FishGym's reward per control step is 4 (d_prev - d) / 0.2 s - w sum_j |a_j|^0.5: a
+        # fish swimming straight at the target at ``speed`` earns 4 speed of progress per step
+        # and pays w S, so the gait pays only below the break-even weight 4 speed / S.
+        s_mean = float(np.mean(root_sums[k2:]))
+        out.update(sqrt_action_sum=round(s_mean, 4),
+                   break_even_cost_weight=round(4.0 * speed / s_mean, 4) if s_mean else None)
     env.close()
     return out
 

@@ -21,19 +21,28 @@ import sys
 import numpy as np
 
 from mlprl.envs.fish.env import ACTION_COST_WEIGHT, FishCruisingEnv
-from mlprl.envs.fish.gaits import STEER_GAIN, STEER_SIGN, gait_action, steered
+from mlprl.envs.fish.gaits import (
+    STEER_GAIN,
+    STEER_SIGN,
+    STEER_SMOOTH_STEPS,
+    SteeringFilter,
+    gait_action,
+    steered,
+)
 from mlprl.envs.fish.tasks import get_task_set
 
 
-def episode(env, target, steps: int, policy: str, gain: float, sign: float, gait: str) -> dict:
+def episode(env, target, steps: int, policy: str, gain: float, sign: float, gait: str,
+            smooth: int = STEER_SMOOTH_STEPS) -> dict:
     obs, _ = env.reset(seed=0, options={"target": target})
+    direction = SteeringFilter(smooth)
     ret, n, success = 0.0, 0, False
     progress, root_sum = [], []
     for k in range(steps):
         if policy == "zero":
             a = np.zeros(4, dtype=np.float32)
         else:
-            a = steered(gait_action(gait, k), obs["task"], gain, sign)
+            a = steered(gait_action(gait, k), direction(obs["task"]), gain, sign)
         obs, r, terminated, _, info = env.step(a)
         progress.append(round(info["reward_terms"]["progress"], 5))
         root_sum.append(round(float(np.sum(np.sqrt(np.abs(a)))), 5))
@@ -57,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gain", type=float, default=STEER_GAIN)
     p.add_argument("--sign", type=float, default=STEER_SIGN, choices=[1.0, -1.0])
     p.add_argument("--gait", default="tail_beat")
+    p.add_argument("--smooth", type=int, default=STEER_SMOOTH_STEPS,
+                   help="control steps the target direction is averaged over (SteeringFilter)")
     p.add_argument("--body-mass", default="neutral", choices=["neutral", "fishgym"])
     p.add_argument("--zero", action="store_true", help="also run zero torque")
     p.add_argument("--only", type=int, nargs="+", default=None,
@@ -64,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     if not 1 <= a.steps <= 1000:
         print(f"--steps must be in [1, 1000], got {a.steps}", file=sys.stderr)
+        return 2
+    if a.smooth < 1:
+        print(f"--smooth must be >= 1, got {a.smooth}", file=sys.stderr)
         return 2
     env = FishCruisingEnv(ladder=a.ladder, level=a.level, body_mass=a.body_mass,
                           action_cost_weight=a.cost_weight)
@@ -77,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         targets = tuple(targets[i] for i in a.only)
     for target in targets:
         for policy in ("steered", "zero") if a.zero else ("steered",):
-            row = episode(env, target, a.steps, policy, a.gain, a.sign, a.gait)
+            row = episode(env, target, a.steps, policy, a.gain, a.sign, a.gait, a.smooth)
             rows.append(row)
             print(json.dumps(row), flush=True)
     for policy in dict.fromkeys(r["policy"] for r in rows):
@@ -85,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({
             "summary": policy, "ladder": a.ladder, "level": env.level, "tasks": a.tasks,
             "episodes": len(sel), "steps": a.steps, "cost_weight": a.cost_weight,
-            "gain": a.gain, "sign": a.sign, "gait": a.gait, "body_mass": a.body_mass,
+            "gain": a.gain, "sign": a.sign, "smooth": a.smooth, "gait": a.gait, "body_mass": a.body_mass,
             "mean_return": round(float(np.mean([r["return"] for r in sel])), 4),
             "mean_reward_per_step": round(sum(r["return"] for r in sel)
                                           / max(1, sum(r["steps"] for r in sel)), 4),

@@ -31,6 +31,8 @@ __all__ = [
     "gait_action",
     "STEER_GAIN",
     "STEER_SIGN",
+    "STEER_SMOOTH_STEPS",
+    "SteeringFilter",
     "steered",
     "tail_beat",
     "travelling_wave",
@@ -115,6 +117,39 @@ STEER_SIGN = -1.0
 left) turns the fish left, towards a target at a positive bearing (measured in the LBM at
 25 cells/m: with -1 the tail beat closes on targets 45 and 90 degrees left, with +1 it drifts
 away from them; docs/fish.md)."""
+
+
+STEER_SMOOTH_STEPS = 1
+"""Default number of control steps :class:`SteeringFilter` averages the target direction over
+(1 = the instantaneous bearing). The head's heading swings by +-0.6-0.9 rad at the tail beat's
+2.5 Hz (docs/fish.md), so the instantaneous bearing is dominated by the wag; 2 steps = one
+tail-beat period average it out."""
+
+
+class SteeringFilter:
+    """Moving average of the target direction over the last ``steps`` control steps.
+
+    ``filter(task_obs)`` returns a ``task``-like vector whose first two entries are the mean of
+    the last ``steps`` unit vectors to the target (a circular mean of the bearing, so targets
+    behind the fish do not wrap), for :func:`steered`. ``reset()`` at each episode start.
+    """
+
+    def __init__(self, steps: int = STEER_SMOOTH_STEPS) -> None:
+        if not isinstance(steps, int) or steps < 1:
+            raise ValueError(f"steps must be an int >= 1, got {steps!r}")
+        self.steps = steps
+        self._hist: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        self._hist.clear()
+
+    def __call__(self, task_obs: np.ndarray) -> np.ndarray:
+        t = np.asarray(task_obs, dtype=np.float64)
+        self._hist.append(t[:2].copy())
+        del self._hist[: -self.steps]
+        out = t.copy()
+        out[:2] = np.mean(self._hist, axis=0)
+        return out
 
 
 def steered(
