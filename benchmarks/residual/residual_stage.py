@@ -8,7 +8,8 @@ stage, with changed method options; log diagnostics through the stage and evalua
 ``residual_bound=1.5``, ``level_steps=[8000,15000]``, ``residual_train_alpha=false``). Writes
 ``RUN_DIR/residual/<tag>.json`` (options, diagnostics, periodic evaluations on the run's
 ``train.eval_tasks``, final step2/step3 on the whole suite; step1/step2 are cached in
-``RUN_DIR/residual/start.json``) and the trained method in ``RUN_DIR/residual/<tag>_method``.
+``RUN_DIR/residual/start.json``, taken from the run's ``eval/final.json`` or, without it, from
+``final_eval.py``'s ``RUN_DIR/residual/final_eval.json``) and the trained method in ``RUN_DIR/residual/<tag>_method``.
 """
 
 from __future__ import annotations
@@ -54,10 +55,18 @@ def main() -> None:
     out_dir.mkdir(exist_ok=True)
     start_path = out_dir / "start.json"
     final = args.run_dir / "eval" / "final.json"
+    evaluated = out_dir / "final_eval.json"
     if not start_path.is_file() and final.is_file():
         # step 1 and 2 do not depend on the residual module: the run's own final evaluation
         pol = json.loads(final.read_text())["policies"]
         start_path.write_text(json.dumps({v: summary(pol[v]) for v in ("step1", "step2")}))
+    elif not start_path.is_file() and evaluated.is_file():
+        # a run without its own final evaluation: final_eval.py's step 2 (and step 1 if there)
+        done = json.loads(evaluated.read_text())
+        start = {v: done[v] for v in ("step1", "step2") if v in done}
+        if "step2" in start:
+            start["source"] = f"{evaluated.name} ({done.get('checkpoint')})"
+            start_path.write_text(json.dumps(start, indent=1))
     if not args.no_final and not start_path.is_file():
         start = {v: summary(eval_variant(run, method, v)) for v in ("step1", "step2")}
         start_path.write_text(json.dumps(start, indent=1))

@@ -45,7 +45,8 @@ def main() -> None:
     for run in args.runs:
         r = rows(run, args.tag)
         cells = " | ".join(
-            f"{r[v]['avg_reward_per_step']:.3f} ({_ratio(r[v]['success_ratio'])})" for v in r
+            f"{r[v]['avg_reward_per_step']:.3f} ({_ratio(r[v]['success_ratio'])})"
+            for v in ("step1", "step2", "step3") if v in r
         )
         diff = r["step3"]["avg_reward_per_step"] - r["step2"]["avg_reward_per_step"]
         d3.append(diff)
