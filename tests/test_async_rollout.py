@@ -127,6 +127,7 @@ def test_async_jet_tiny_ladder_crosses_a_level_switch() -> None:
         "sac": {"batch_size": 16, "hidden_sizes": [16, 16], "learning_starts": 20},
         "schedule": {"level_steps": [40, 25], "filter_steps": 15},
         "devices": {"rollout": "async", "pin_threads": False},
+        "progressive": {"residual_gate_episodes": 0},  # the plan's steps only, no gate
     })
     plan = plan_ladder(cfg.env)
     meter = CostMeter(2)

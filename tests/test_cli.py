@@ -59,13 +59,21 @@ def test_train_writes_a_complete_run_folder(runs: dict[str, Path]) -> None:
     assert [(t["kind"], t["level"], t["start_step"], t["end_step"]) for t in timeline] == [
         ("base", 0, 0, 120), ("filter", 1, 120, 160), ("residual", 1, 160, 240)
     ]
-    # lattice updates: 120 steps at 16 cells and 120 at 32 cells, each cells x sub-steps, exact
+    # lattice updates: 120 steps at 16 cells and 120 at 32 cells, each cells x sub-steps, exact,
+    # plus the default gate after the residual stage (progressive.residual_gate_episodes: 10
+    # deterministic episodes with and without the new module at level 1, counted as training)
     from mlprl.envs.toy import ToyAttitudeEnv
 
     per_step = [ToyAttitudeEnv(level=i).lattice_updates_per_step for i in (0, 1)]
-    assert info["lattice_updates"] == 120 * per_step[0] + 120 * per_step[1]
-    assert [c["lattice_updates"] for c in info["cost_by_level"]] == [120 * p for p in per_step]
-    assert [c["steps"] for c in info["cost_by_level"]] == [120, 120]
+    gate = timeline[2]["gate"]
+    assert "gate" not in timeline[1] and gate["episodes"] == 10
+    gate_steps, rest = divmod(gate["lattice_updates"], per_step[1])
+    assert rest == 0 and gate_steps > 0
+    assert info["lattice_updates"] == 120 * per_step[0] + (120 + gate_steps) * per_step[1]
+    assert [c["lattice_updates"] for c in info["cost_by_level"]] == [
+        120 * per_step[0], (120 + gate_steps) * per_step[1]
+    ]
+    assert [c["steps"] for c in info["cost_by_level"]] == [120, 120 + gate_steps]
     assert info["train_wall_s"] == pytest.approx(sum(t["wall_s"] for t in timeline))
     # periodic evaluation every 100 steps plus one at every stage end
     evals = read_metrics(run / "metrics.csv", ["eval/avg_reward_per_step"])

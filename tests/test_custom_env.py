@@ -54,13 +54,17 @@ def trained(tmp_path_factory) -> Path:
 
 
 def test_generic_env_trains_and_evaluates_through_the_cli(trained: Path) -> None:
-    """Exact counters: 90 base + 30 filter + 60 residual steps; the lattice-update counter is the
-    env's own cost report (1 substep per step at level 0, 4 at level 1, 0 at reset)."""
+    """Exact counters: 90 base + 30 filter + 60 residual steps, plus the default gate's episodes
+    after the residual stage (``progressive.residual_gate_episodes``); the lattice-update counter
+    is the env's own cost report (1 substep per step at level 0, 4 at level 1, 0 at reset)."""
     assert trained.name.startswith("LaggedPendulum__progressive__2__")
     info = read_json(trained / "run.json")
     assert info["status"] == "finished"
     assert info["global_step"] == 90 + 30 + 60
-    assert info["lattice_updates"] == 90 * 1 + (30 + 60) * 4
+    gate = read_json(trained / "stage_timeline.json")[2]["gate"]
+    assert gate["episodes"] == 10 and gate["lattice_updates"] > 0
+    assert gate["lattice_updates"] % 4 == 0  # whole steps at level 1
+    assert info["lattice_updates"] == 90 * 1 + (30 + 60) * 4 + gate["lattice_updates"]
     assert info["level_kwargs"] == [
         {"substeps": 1, "sensor_lag": 1}, {"substeps": 4, "sensor_lag": 0}
     ]

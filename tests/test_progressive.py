@@ -20,6 +20,10 @@ LADDER3 = (6, 8, 10)  # radial cells: three cheap levels
 
 
 def _config(level_steps=(60, 40, 40), filter_steps=30, **kw) -> MethodConfig:
+    # the stage schedule of Algorithm 1: no gate after the residual stages unless a test asks
+    # for one (stage_gate_episodes); the default residual gate has its own tests
+    # (tests/test_residual_conservative.py)
+    kw.setdefault("residual_gate_episodes", None)
     sac = SACConfig(
         batch_size=16, hidden_sizes=(16, 16), learning_starts=20, buffer_size=10_000, seed=3
     )

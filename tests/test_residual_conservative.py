@@ -156,3 +156,26 @@ def test_residual_gate_runs_after_residual_stages_only(monkeypatch) -> None:
     method.close()
     with pytest.raises(ValueError, match="residual_gate_episodes"):
         MethodConfig(residual_gate_episodes=-1)
+
+
+def test_residual_gate_is_on_by_default_and_off_reaches_algorithm_1() -> None:
+    """By default each residual stage ends with a 10-episode gate and filter stages are not
+    gated (``stage_gate_episodes`` stays 0); ``residual_gate_episodes=0`` together with
+    ``residual_bound=None`` and ``residual_bc_weight=0`` is Algorithm 1 as published (no gate,
+    no bound, no pull); ``None`` follows ``stage_gate_episodes`` as before."""
+    from mlprl.experiments.config import ProgressiveSettings
+
+    assert MethodConfig().residual_gate_episodes == 10
+    assert ProgressiveSettings().residual_gate_episodes == 10
+    assert MethodConfig().residual_bc_weight == ProgressiveSettings().residual_bc_weight == 0.01
+    residual, filt = StagePlan("residual", 1, 80), StagePlan("filter", 1, 30)
+    default = _method()
+    assert default._gate_episodes(residual) == 10 and default._gate_episodes(filt) == 0
+    default.close()
+    paper = _method(residual_gate_episodes=0, residual_bound=None, residual_bc_weight=0.0)
+    assert paper._gate_episodes(residual) == 0 and paper._gate_episodes(filt) == 0
+    assert paper._stage_end_note(residual) is None
+    paper.close()
+    follow = _method(residual_gate_episodes=None, stage_gate_episodes=4)
+    assert follow._gate_episodes(residual) == 4 and follow._gate_episodes(filt) == 4
+    follow.close()

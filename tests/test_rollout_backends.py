@@ -213,6 +213,7 @@ def test_jet_tiny_ladder_with_two_subprocess_workers() -> None:
         "sac": {"batch_size": 16, "hidden_sizes": [16, 16], "learning_starts": 16},
         "schedule": {"level_steps": [24, 13], "filter_steps": 9},
         "devices": {"rollout": "subprocess", "workers": 2, "pin_threads": False},
+        "progressive": {"residual_gate_episodes": 0},  # the plan's steps only, no gate
     })
     plan = plan_ladder(cfg.env)
     meter = CostMeter(2)

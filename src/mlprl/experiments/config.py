@@ -241,13 +241,13 @@ class ProgressiveSettings(ConfigSection):
     """Adam step size of each residual module; null = sac.learning_rate (critic and alpha keep sac.learning_rate)."""
     stage_gate_episodes: int = Field(0, ge=0, le=1000)
     """Stage gate: deterministic episodes comparing the policy with and without each filter / residual stage's new module at its end; a module that lowers the mean return is dropped (not in the paper; 0 = off)."""
-    residual_gate_episodes: int | None = Field(None, ge=0, le=1000)
-    """Stage gate after each residual stage only: deterministic episodes comparing the policy with and without the new residual module (paired reset seeds); a module that lowers the mean return is reset to its no-op start; null = stage_gate_episodes, 0 = off (Algorithm 1 as published)."""
+    residual_gate_episodes: int | None = Field(10, ge=0, le=1000)
+    """Stage gate after each residual stage only: deterministic episodes at the stage's level comparing the policy with and without the new residual module (paired reset seeds); a module that lowers the mean return is reset to its no-op start, so step 3 never falls below step 2 on these episodes (not in the paper; costs 2 x this many episodes per residual stage, counted as training time); null = stage_gate_episodes, 0 = off (Algorithm 1 as published)."""
     residual_input: Literal["filter_residual", "window"] = "filter_residual"
     """What each residual module sees besides s^i: what the filter below removed (the paper's eq. 9) or the window at its own level (the raw window at the finest level)."""
     residual_bound: float | None = Field(1.5, gt=0.0, le=100.0)
     """Bound of each residual module's pre-squash mean offset, in units of the base module's std at that state (offset = bound * std_base * tanh(m)); null = unbounded (Algorithm 1 as published; see docs/method.md, "Residual stage")."""
-    residual_bc_weight: float = Field(0.1, ge=0.0, le=1e6)
+    residual_bc_weight: float = Field(0.01, ge=0.0, le=1e6)
     """Weight of the residual stage's pull towards the frozen base: weight * mean|Q| * mean squared offset in base stds, added to the actor loss (TD3+BC's normalisation; 0 = off, Algorithm 1 as published)."""
     residual_data_warmup: float = Field(0.0, ge=0.0, lt=1.0)
     """Share of each residual stage's steps that only collects data with the frozen policy before any update (WSRL warm-up; 0 = off); the critic burn-in follows."""

@@ -198,11 +198,15 @@ class MethodConfig:
     that lowers the mean return is dropped: a filter bypassed, a residual module reset to its
     no-op start). Not in the paper; 0 = off. Its simulation cost counts as training time.
     Allowed: >= 0."""
-    residual_gate_episodes: int | None = None
+    residual_gate_episodes: int | None = 10
     """Progressive only: episodes of the stage gate at the end of each residual stage (the
     policy with and without the new residual module, paired reset seeds; the module is reset to
     its no-op start when it lowers the mean return), independently of the filter stages' gate.
-    None = ``stage_gate_episodes``; 0 = no gate after residual stages. Allowed: >= 0 or None."""
+    On by default: the bound and the pull keep the residual near the base, but only a check on
+    the true return keeps step 3 from falling below step 2 on every seed (docs/method.md,
+    "Residual stage", third round); it costs 2 x this many episodes at the stage's level,
+    counted as training time. None = ``stage_gate_episodes``; 0 = no gate after residual stages
+    (Algorithm 1 as published). Allowed: >= 0 or None."""
     residual_input: Literal["filter_residual", "window"] = "filter_residual"
     """What each residual module sees besides s^i: ``filter_residual`` = what the filter below it
     removed, hats[k] - hats[k-1] (the paper's eq. 9), or ``window`` = the window at its own level
@@ -214,7 +218,7 @@ class MethodConfig:
     so log pi stays exact. The unbounded residual follows the critic's extrapolation error to
     actions 4 base stds away that the buffer never holds (docs/method.md, "Residual stage").
     None = unbounded (Algorithm 1 as published). Allowed: > 0 or None."""
-    residual_bc_weight: float = 0.1
+    residual_bc_weight: float = 0.01
     """Weight of the pull of each residual module towards the frozen base (behaviour cloning
     towards it): ``residual_bc_weight * mean|Q| * mean(sum_d (offset_d / std_base_d)^2)`` is added
     to the actor loss of a residual stage, with ``mean|Q|`` the batch's critic scale at the base
