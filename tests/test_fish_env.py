@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from mlprl.envs.fish.env import PROPRIO_DIM, TASK_DIM, FishCruisingEnv
+from mlprl.envs.fish.env import FISHGYM_ACTION_COST_WEIGHT, PROPRIO_DIM, TASK_DIM, FishCruisingEnv
 from mlprl.envs.fish.gaits import tail_beat
 from mlprl.envs.fish.ladders import LADDERS, get_ladder
 from mlprl.envs.fish.tasks import TASK_SETS, get_task_set
@@ -61,8 +61,9 @@ def test_task_sets():
 
 
 def test_level0_reward_terms_targets_and_success():
-    """Reward = sum of its terms; options["target"] sets the target; reaching it terminates."""
-    env = FishCruisingEnv(ladder="level0")
+    """Reward = sum of its terms (action term at FishGym's weight 0.5); options["target"] sets
+    the target; reaching it terminates."""
+    env = FishCruisingEnv(ladder="level0", action_cost_weight=FISHGYM_ACTION_COST_WEIGHT)
     obs, info = env.reset(seed=0, options={"target": (0.5, 0.5)})
     head = env.head_position_m
     assert obs["task"][2] == pytest.approx(np.hypot(0.5 - head[0], 0.5 - head[1]), abs=1e-5)

@@ -9,8 +9,13 @@ import numpy as np
 import pytest
 
 from mlprl.bodies.fish import link_volumes_m3, load_koi_no_fin
-from mlprl.envs.fish.env import FishCruisingEnv
+from mlprl.envs.fish.env import (
+    ACTION_COST_WEIGHT,
+    FISHGYM_ACTION_COST_WEIGHT,
+    FishCruisingEnv,
+)
 from mlprl.envs.fish.gaits import (
+    STEER_SETTINGS,
     SteeringFilter,
     gait_action,
     steered,
@@ -32,7 +37,7 @@ def test_default_fish_is_neutrally_buoyant_and_fishgym_masses_are_an_option():
 
 def test_action_cost_weight_scales_the_action_term_only():
     """Same state and action under two weights: equal progress, action terms -w sum |a|^0.5
-    (exact to 1e-12), and the default weight is FishGym's 0.5."""
+    (exact to 1e-12); FishGym's weight is 0.5 and the default is the documented 1/50 of it."""
     a = np.array([0.25, -1.0, 0.64, 0.0], dtype=np.float32)
     root = float(np.sum(np.sqrt(np.abs(a.astype(np.float64)))))
     terms = []
@@ -44,7 +49,9 @@ def test_action_cost_weight_scales_the_action_term_only():
         assert info["reward_terms"]["action"] == pytest.approx(-w * root, abs=1e-12)
         assert r == pytest.approx(sum(info["reward_terms"].values()), abs=1e-12)
     assert terms[0]["progress"] == terms[1]["progress"]
-    assert FishCruisingEnv(ladder="level0").action_cost_weight == 0.5
+    assert FISHGYM_ACTION_COST_WEIGHT == 0.5
+    assert ACTION_COST_WEIGHT == 0.01
+    assert FishCruisingEnv(ladder="level0").action_cost_weight == ACTION_COST_WEIGHT
     with pytest.raises(ValueError, match="action_cost_weight"):
         FishCruisingEnv(ladder="level0", action_cost_weight=-1.0)
 
@@ -88,3 +95,6 @@ def test_steering_filter_is_a_circular_mean_of_the_target_direction():
     assert abs(np.arctan2(behind[1], behind[0])) == pytest.approx(np.pi)
     with pytest.raises(ValueError, match="steps"):
         SteeringFilter(0)
+    # the measured turning settings (docs/fish.md): the bias turns the fish the other way at
+    # 50 cells/m than at 25, and 50 cells/m averages the bearing over one tail-beat period
+    assert STEER_SETTINGS[25] == (0.3, -1.0, 1) and STEER_SETTINGS[50] == (0.3, 1.0, 2)

@@ -6,7 +6,10 @@ with ``--zero``, one of zero torque, at one level, and prints one JSON line per 
 summary (mean return per episode and per step, successes). Each episode line also holds the
 per-step progress term and ``sum_j |a_j|^0.5``, so the return under another action-cost weight
 or a shorter episode follows from it without rerunning. The episode lasts ``--steps`` control
-steps (the registration's 50 = 10 s by default), the action cost weight is ``--cost-weight``.
+steps (the registration's 50 = 10 s by default), the action cost weight is ``--cost-weight``
+(default the env's). The steering (gain, sign, target-direction averaging) defaults to the
+level's entry of :data:`mlprl.envs.fish.gaits.STEER_SETTINGS` (the setting measured to turn the
+fish at that resolution), else to ``STEER_GAIN``, ``STEER_SIGN`` and no averaging.
 
     flock /tmp/mlprl-cpu.lock .venv/bin/python benchmarks/fish/reward_check.py --ladder cpu3 \\
         --level 2 --tasks ring16 --zero
@@ -23,6 +26,7 @@ import numpy as np
 from mlprl.envs.fish.env import ACTION_COST_WEIGHT, FishCruisingEnv
 from mlprl.envs.fish.gaits import (
     STEER_GAIN,
+    STEER_SETTINGS,
     STEER_SIGN,
     STEER_SMOOTH_STEPS,
     SteeringFilter,
@@ -63,11 +67,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tasks", default="ring16")
     p.add_argument("--steps", type=int, default=50)
     p.add_argument("--cost-weight", type=float, default=ACTION_COST_WEIGHT)
-    p.add_argument("--gain", type=float, default=STEER_GAIN)
-    p.add_argument("--sign", type=float, default=STEER_SIGN, choices=[1.0, -1.0])
+    p.add_argument("--gain", type=float, default=None,
+                   help="default: the level's gaits.STEER_SETTINGS, else gaits.STEER_GAIN")
+    p.add_argument("--sign", type=float, default=None, choices=[1.0, -1.0],
+                   help="default: the level's gaits.STEER_SETTINGS, else gaits.STEER_SIGN")
     p.add_argument("--gait", default="tail_beat")
-    p.add_argument("--smooth", type=int, default=STEER_SMOOTH_STEPS,
-                   help="control steps the target direction is averaged over (SteeringFilter)")
+    p.add_argument("--smooth", type=int, default=None,
+                   help="control steps the target direction is averaged over (SteeringFilter); "
+                        "default: the level's gaits.STEER_SETTINGS, else 1")
     p.add_argument("--body-mass", default="neutral", choices=["neutral", "fishgym"])
     p.add_argument("--zero", action="store_true", help="also run zero torque")
     p.add_argument("--only", type=int, nargs="+", default=None,
@@ -76,11 +83,16 @@ def main(argv: list[str] | None = None) -> int:
     if not 1 <= a.steps <= 1000:
         print(f"--steps must be in [1, 1000], got {a.steps}", file=sys.stderr)
         return 2
-    if a.smooth < 1:
+    if a.smooth is not None and a.smooth < 1:
         print(f"--smooth must be >= 1, got {a.smooth}", file=sys.stderr)
         return 2
     env = FishCruisingEnv(ladder=a.ladder, level=a.level, body_mass=a.body_mass,
                           action_cost_weight=a.cost_weight)
+    gain, sign, smooth = STEER_SETTINGS.get(env.level_config.cells_per_m,
+                                            (STEER_GAIN, STEER_SIGN, STEER_SMOOTH_STEPS))
+    a.gain = gain if a.gain is None else a.gain
+    a.sign = sign if a.sign is None else a.sign
+    a.smooth = smooth if a.smooth is None else a.smooth
     rows = []
     targets = get_task_set(a.tasks)
     if a.only is not None:

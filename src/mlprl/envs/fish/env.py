@@ -13,14 +13,31 @@ from mlprl.bodies.fish import FishModelConfig, build_mjcf, fish_skeleton, link_b
 from mlprl.envs.fish.ladders import FishLevel, get_ladder
 from mlprl.envs.fish.tasks import get_task_set
 
-__all__ = ["ACTION_COST_WEIGHT", "FishCruisingEnv", "PROPRIO_DIM", "TASK_DIM"]
+__all__ = [
+    "ACTION_COST_WEIGHT",
+    "FISHGYM_ACTION_COST_WEIGHT",
+    "FishCruisingEnv",
+    "PROPRIO_DIM",
+    "TASK_DIM",
+]
 
 PROPRIO_DIM = 13
 """Size of ``proprio``: body-frame velocity (3), joint angles (5), joint velocities (5)."""
 TASK_DIM = 3
 """Size of ``task``: unit vector to the target in the body frame (2), distance (1)."""
-ACTION_COST_WEIGHT = 0.5
-"""Default weight ``w`` of the action cost ``-w sum_j |a_j|^0.5`` (FishGym: 0.5)."""
+FISHGYM_ACTION_COST_WEIGHT = 0.5
+"""FishGym's weight ``w`` of the action cost ``-w sum_j |a_j|^0.5`` of the cruising reward."""
+ACTION_COST_WEIGHT = 0.01
+"""Default weight ``w`` of the action cost ``-w sum_j |a_j|^0.5``: 1/50 of FishGym's 0.5.
+
+With FishGym's weight the zero-torque policy is the optimum of the task for this neutrally
+buoyant fish: a gait pays only if its progress ``4 v`` per control step beats ``w S``
+(``S = sum_j |a_j|^0.5``), and the reference tail beat (S = 3.41) swims 0.024 m/s at
+50 cells/m, where ``w = 0.5`` needs 0.43 m/s. Measured on ``ring16`` at 50 cells/m
+(docs/fish.md, "Does the task reward swimming?"), the steered reference gait breaks even with
+zero torque at ``w* = mean progress / mean sum_k S_k``; the default is at most half of that, so
+the gait keeps at least half its progress as return and the action cost still takes a share
+of every stroke. ``action_cost_weight=FISHGYM_ACTION_COST_WEIGHT`` restores FishGym's task."""
 
 _ANGLE_SCALE_RAD = 0.52
 _JOINT_VEL_SCALE_RAD_S = 10.0
@@ -63,8 +80,9 @@ class FishCruisingEnv(gym.Env):
 
     As FishGym's cruising task: ``r = progress + action`` with ``progress = 4 (d_prev - d) /
     0.2 s`` (the change of the potential ``-4 d / dt_control``, d in m) and
-    ``action = -w sum_j |a_j|^0.5`` with ``w = action_cost_weight`` (FishGym: 0.5, the
-    default); both in ``info["reward_terms"]``.
+    ``action = -w sum_j |a_j|^0.5`` with ``w = action_cost_weight`` (default
+    :data:`ACTION_COST_WEIGHT` = 0.01; FishGym: 0.5, :data:`FISHGYM_ACTION_COST_WEIGHT`, under
+    which zero torque is the optimum for this fish); both in ``info["reward_terms"]``.
 
     ## Starting State
 
@@ -89,7 +107,7 @@ class FishCruisingEnv(gym.Env):
       ``"rgb_array"`` or None.
     - ``body_mass``: ``"neutral"`` (default: each link weighs the water it displaces, 0.77 kg)
       or ``"fishgym"`` (FishGym's 8.43 kg; :func:`mlprl.bodies.fish.fish_skeleton`).
-    - ``action_cost_weight``: ``w`` of the action cost, in [0, 10] (FishGym: 0.5).
+    - ``action_cost_weight``: ``w`` of the action cost, in [0, 10] (default 0.01; FishGym: 0.5).
     - ``fluid_coefficients``, ``added_mass_scale``: level 0 only, override the ellipsoid model's
       five ``fluidcoef`` and its added-mass scale (defaults: the fit of
       :mod:`mlprl.envs.fish.level0_fit`, in :class:`mlprl.bodies.fish.FishModelConfig`).
@@ -103,7 +121,8 @@ class FishCruisingEnv(gym.Env):
       (Breugem 2012; validated by the sphere-array drag test), which made the 50 cells/m fish
       1.6x faster than in the first measurements (docs/fish.md). The body is neutrally
       buoyant by default (FishGym's masses with ``body_mass="fishgym"``); level 0's fluid
-      coefficients are fitted to 50 cells/m trajectories.
+      coefficients are fitted to 50 cells/m trajectories. The action-cost weight defaults to
+      0.01 instead of FishGym's 0.5 (measured reason in :data:`ACTION_COST_WEIGHT`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}

@@ -31,6 +31,7 @@ __all__ = [
     "gait_action",
     "STEER_GAIN",
     "STEER_SIGN",
+    "STEER_SETTINGS",
     "STEER_SMOOTH_STEPS",
     "SteeringFilter",
     "steered",
@@ -124,6 +125,19 @@ STEER_SMOOTH_STEPS = 1
 (1 = the instantaneous bearing). The head's heading swings by +-0.6-0.9 rad at the tail beat's
 2.5 Hz (docs/fish.md), so the instantaneous bearing is dominated by the wag; 2 steps = one
 tail-beat period average it out."""
+
+
+STEER_SETTINGS: dict[int, tuple[float, float, int]] = {
+    25: (STEER_GAIN, -1.0, 1),
+    50: (STEER_GAIN, 1.0, 2),
+}
+"""Steering of the reference gait measured to turn the fish towards the target, per LBM
+resolution (cells/m): ``(gain, sign, smooth steps)`` for :func:`steered` and
+:class:`SteeringFilter`. The turning direction of a bias depends on the resolution: at
+25 cells/m sign -1 closes on targets 45 and 90 degrees left (sign +1 drifts away); at 50 cells/m
+sign -1 on the instantaneous bearing swam 0.22 m away from the 45-degree-left target in 10 s,
+sign +1 on the bearing averaged over one tail-beat period (2 steps) 0.26 m towards it
+(docs/fish.md, "Does the task reward swimming?")."""
 
 
 class SteeringFilter:
