@@ -98,3 +98,4 @@ def test_steering_filter_is_a_circular_mean_of_the_target_direction():
     # the measured turning settings (docs/fish.md): the bias turns the fish the other way at
     # 50 cells/m than at 25, and 50 cells/m averages the bearing over one tail-beat period
     assert STEER_SETTINGS[25] == (0.3, -1.0, 1) and STEER_SETTINGS[50] == (0.3, 1.0, 2)
+    assert STEER_SETTINGS[None] == (0.3, -1.0, 2)  # the MuJoCo level turns like 25 cells/m

@@ -127,17 +127,19 @@ STEER_SMOOTH_STEPS = 1
 tail-beat period average it out."""
 
 
-STEER_SETTINGS: dict[int, tuple[float, float, int]] = {
+STEER_SETTINGS: dict[int | None, tuple[float, float, int]] = {
+    None: (STEER_GAIN, -1.0, 2),
     25: (STEER_GAIN, -1.0, 1),
     50: (STEER_GAIN, 1.0, 2),
 }
-"""Steering of the reference gait measured to turn the fish towards the target, per LBM
-resolution (cells/m): ``(gain, sign, smooth steps)`` for :func:`steered` and
-:class:`SteeringFilter`. The turning direction of a bias depends on the resolution: at
-25 cells/m sign -1 closes on targets 45 and 90 degrees left (sign +1 drifts away); at 50 cells/m
-sign -1 on the instantaneous bearing swam 0.22 m away from the 45-degree-left target in 10 s,
-sign +1 on the bearing averaged over one tail-beat period (2 steps) 0.26 m towards it
-(docs/fish.md, "Does the task reward swimming?")."""
+"""Steering of the reference gait measured to turn the fish towards the target, per level
+(LBM cells/m; None = the MuJoCo fluid model): ``(gain, sign, smooth steps)`` for
+:func:`steered` and :class:`SteeringFilter`. The turning direction of a bias depends on the
+level: at 25 cells/m sign -1 closes on targets 45 and 90 degrees left (sign +1 drifts away); at
+50 cells/m sign -1 on the instantaneous bearing swam 0.22 m away from the 45-degree-left target
+in 10 s, sign +1 on the bearing averaged over one tail-beat period (2 steps) 0.26 m towards it;
+the fitted MuJoCo model turns like 25 cells/m (on ``ring16`` sign -1 with 2 steps: mean
+progress +2.05 per episode, sign +1: -1.48). docs/fish.md, "Does the task reward swimming?"."""
 
 
 class SteeringFilter:
