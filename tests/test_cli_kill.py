@@ -82,3 +82,54 @@ def test_sigkill_then_resume(tmp_path: Path) -> None:
     assert sps == sorted(sps)
     walls = [r["value"] for r in read_metrics(run / "metrics.csv", ["charts/train_wall_s"])]
     assert walls == sorted(walls)  # the training clock continues across the resume
+
+
+EVAL_CONFIG = """\
+method: sac
+env: {id: mlprl/ToyAttitude-v0, ladder: default, levels: [0], max_episode_steps: 3000}
+sac: {batch_size: 16, hidden_sizes: [16, 16], learning_starts: 20, buffer_size: 5000}
+schedule: {sac_steps: 60}
+train: {checkpoint_every_steps: 50, eval_every_steps: 1000, eval_tasks: [10], log_every_steps: 10}
+eval: {suite: jfc21}
+"""
+
+
+def test_sigterm_during_the_final_evaluation_stops_it_and_resume_redoes_it(tmp_path: Path) -> None:
+    """SIGTERM while the final evaluation runs: the process exits promptly (130) with the final
+    checkpoint on disk and no final.json; ``--resume`` then writes the evaluation."""
+    cfg = tmp_path / "eval.yaml"
+    cfg.write_text(EVAL_CONFIG)
+    out = tmp_path / "runs"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mlprl.cli", "train", str(cfg), "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        seen = False
+        deadline = time.monotonic() + 180.0
+        for line in proc.stdout:  # the view prints this line when the evaluation starts
+            if "final evaluation on" in line:
+                seen = True
+                break
+            assert time.monotonic() < deadline, "the run did not reach its final evaluation"
+        assert seen
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+        stopped_in = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130
+    assert stopped_in < 30.0
+    run_dir = next(out.iterdir())
+    assert read_json(run_dir / "run.json")["status"] == "interrupted"
+    assert not (run_dir / "eval" / "final.json").exists()
+    assert read_json(run_dir / "checkpoints" / "latest.json")["step"] == 60
+    res = CliRunner().invoke(app, ["train", "--resume", str(run_dir), "--quiet"])
+    assert res.exit_code == 0, res.output
+    final = read_json(run_dir / "eval" / "final.json")
+    assert final["global_step"] == 60
+    assert read_json(run_dir / "run.json")["status"] == "finished"

@@ -4,7 +4,9 @@
 ``<out_root>/<env>__<method>__<seed>__<time>/``; ``TrainingRun.resume(run_dir)`` continues one from
 its newest complete checkpoint. :meth:`TrainingRun.run` trains until the budgets are spent (or a
 SIGINT/SIGTERM asks it to stop, which writes a checkpoint first), then writes the final
-checkpoint, the final evaluation on the task suite and ``run.json``.
+checkpoint, the final evaluation on the task suite and ``run.json``. A stop request during the
+final evaluation ends it at once (the final checkpoint is already written; ``--resume`` runs the
+evaluation again).
 
 Clocks and counters. ``train_wall_s`` is the wall time spent inside ``method.train`` minus the time
 of checkpoints and periodic evaluations (the same exclusion the method applies to its wall
@@ -193,6 +195,7 @@ class TrainingRun:
         self._warn: Callable[[str], None] | None = None
         # live state
         self._stop = False
+        self._stop_raises = False
         self._stage = (0, "base", 0)
         self._metric_sums: dict[str, float] = {}
         self._metric_counts: dict[str, int] = {}
@@ -609,9 +612,21 @@ class TrainingRun:
                 self._say("the run had already finished; nothing to do")
             else:
                 self.checkpoint("final")
-                if final_eval:
+                if final_eval and self._stop:
+                    status = "interrupted"
+                    self._say(f"stopped before the final evaluation; run it with: "
+                              f"mlprl train --resume {self.run_dir}")
+                elif final_eval:
                     self._view.log(f"final evaluation on {len(self.tasks)} tasks at L{self.eval_level} ...")
-                    write_final_eval(self, self.eval_level)
+                    try:
+                        self._stop_raises = True  # a stop request ends the evaluation at once
+                        write_final_eval(self, self.eval_level)
+                    except StopRequested:
+                        status = "interrupted"
+                        self._say(f"final evaluation stopped (the trained policy is saved); "
+                                  f"run it with: mlprl train --resume {self.run_dir}")
+                    finally:
+                        self._stop_raises = False
         finally:
             _restore_handlers(old_handlers)
             self._view.close()
@@ -737,8 +752,16 @@ def _buffer_size(method: Any) -> int | None:
     return None
 
 
+class StopRequested(Exception):
+    """SIGINT/SIGTERM during a phase that cannot stop at a step boundary (the final evaluation):
+    the phase is abandoned; its result is not written."""
+
+
 def _install_stop_handlers(run: TrainingRun) -> dict:
     def handler(signum, frame):  # noqa: ARG001
+        if run._stop_raises:
+            run._stop = True
+            raise StopRequested(signal.Signals(signum).name)
         if run._stop:
             raise KeyboardInterrupt
         run._stop = True
