@@ -86,7 +86,7 @@ def test_sigkill_then_resume(tmp_path: Path) -> None:
 
 EVAL_CONFIG = """\
 method: sac
-env: {id: mlprl/ToyAttitude-v0, ladder: default, levels: [0], max_episode_steps: 3000}
+env: {id: mlprl/ToyAttitude-v0, ladder: default, levels: [0], max_episode_steps: 600}
 sac: {batch_size: 16, hidden_sizes: [16, 16], learning_starts: 20, buffer_size: 5000}
 schedule: {sac_steps: 60}
 train: {checkpoint_every_steps: 50, eval_every_steps: 1000, eval_tasks: [10], log_every_steps: 10}
