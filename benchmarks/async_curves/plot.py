@@ -74,9 +74,9 @@ def main() -> None:
     summary = {"machine": args.machine or cpu_model(), "ladders": {}}
     fig, axes = plt.subplots(1, len(data), figsize=(5.5 * len(data), 4), squeeze=False)
     colours = {"serial": "tab:blue", "async": "tab:orange"}
-    for ax, (ladder, modes) in zip(axes[0], sorted(data.items())):
+    for ax, (ladder, modes) in zip(axes[0], sorted(data.items()), strict=False):
         for mode, seeds in sorted(modes.items()):
-            for seed, c in sorted(seeds.items()):
+            for _seed, c in sorted(seeds.items()):
                 xs = sorted(c)
                 ax.plot(xs, [c[x] for x in xs], color=colours.get(mode), alpha=0.3, lw=1)
             common = sorted(set.intersection(*(set(c) for c in seeds.values())))
