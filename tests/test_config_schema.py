@@ -113,3 +113,19 @@ def test_reference_lists_every_field_with_its_range() -> None:
     assert "| `SACConfig.seed` | `int` | `0` | `>= 0` |" in table
     for name in set(SACSettings.model_fields) - set(SACHyperParameters.model_fields):
         assert f"| `SACConfig.{name}` |" in table
+
+
+def test_progressive_published_is_algorithm_1_in_one_setting() -> None:
+    """`progressive.published: true` gives the method Algorithm 1's residual stage (no bound, pull,
+    gate, conservative term or data warm-up); the defaults keep the project's additions; an
+    addition set beside `published` is an error naming it."""
+    from mlprl.experiments.config import PUBLISHED_ALGORITHM_1, ConfigError
+
+    paper = method_config(build_config({"progressive": {"published": True}}), 2, _no_plan)
+    for name, value in PUBLISHED_ALGORITHM_1.items():
+        assert getattr(paper, name) == value
+    default = method_config(build_config({}), 2, _no_plan)
+    assert default.residual_bound == 1.5 and default.residual_gate_episodes == 10
+    assert default.residual_bc_weight == 0.01
+    with pytest.raises(ConfigError, match="progressive.residual_gate_episodes"):
+        build_config({"progressive": {"published": True, "residual_gate_episodes": 10}})

@@ -230,8 +230,23 @@ class PlateauSettings(ConfigSection):
     """Share of the stage's step budget always trained before the rule may fire."""
 
 
+PUBLISHED_ALGORITHM_1 = {
+    "residual_bound": None,
+    "residual_bc_weight": 0.0,
+    "residual_gate_episodes": 0,
+    "stage_gate_episodes": 0,
+    "residual_conservative_weight": 0.0,
+    "residual_data_warmup": 0.0,
+}
+"""The progressive settings of Algorithm 1 as published (``progressive.published: true``): no
+bound, pull, gate, conservative term or data warm-up in the residual stages."""
+
+
 class ProgressiveSettings(ConfigSection):
     """Progressive only: residual modules, critic input and the plateau rule."""
+
+    published: bool = False
+    """Algorithm 1 exactly as published: residual_bound null, residual_bc_weight 0, residual_gate_episodes 0, stage_gate_episodes 0, residual_conservative_weight 0 and residual_data_warmup 0 (setting any of them to another value beside it is an error)."""
 
     residual_init_log_std: float = Field(-5.0, ge=-20.0, le=2.0)
     """Initial pre-squash log std of a new residual module (its mean starts at exactly 0)."""
@@ -259,6 +274,26 @@ class ProgressiveSettings(ConfigSection):
     """What the critic sees: the fully filtered state (the paper) or the raw window."""
     plateau: PlateauSettings = Field(default_factory=PlateauSettings)
     """Plateau early stop of each stage (all learning methods)."""
+
+    @model_validator(mode="after")
+    def _check_published(self) -> ProgressiveSettings:
+        if self.published:
+            for name, value in PUBLISHED_ALGORITHM_1.items():
+                if name in self.model_fields_set and getattr(self, name) != value:
+                    raise ValueError(
+                        f"progressive.{name} must be {value if value is not None else 'null'} "
+                        f"with progressive.published: true (Algorithm 1 as published), got "
+                        f"{getattr(self, name)!r}"
+                    )
+        return self
+
+    def method_fields(self) -> dict:
+        """The fields :class:`~mlprl.rl.method_config.MethodConfig` takes, with Algorithm 1's
+        values when ``published``."""
+        out = self.model_dump(exclude={"plateau", "published"})
+        if self.published:
+            out.update(PUBLISHED_ALGORITHM_1)
+        return out
 
 
 class PIDSettings(ConfigSection):

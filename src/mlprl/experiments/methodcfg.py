@@ -51,7 +51,7 @@ def _base_config(cfg: ExperimentConfig, n_levels: int):
         sac_steps=cfg.schedule.sac_steps,
         wall_budget_s=cfg.schedule.wall_budget_s,
         filter=filt,
-        **cfg.progressive.model_dump(exclude={"plateau"}),
+        **cfg.progressive.method_fields(),
         plateau=plateau,
         pid=pid,
         rollout=RolloutConfig(
