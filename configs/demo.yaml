@@ -48,6 +48,11 @@ experiment:
   train:
     eval_tasks: [2, 10, 18]    # -40, 0, +40 degrees
     keep_checkpoints: 1
+  progressive:
+    # the gate after the residual stage (20 episodes at the fine level, about 90 s here) is
+    # training time the 15-minute budget cannot spare; the planner would take it out of the
+    # residual stage (demo_plan.residual_gate_seconds) if it were on
+    residual_gate_episodes: 0
   pid:
     search_evaluations: 12
     tuning_goals_deg: [-30.0, 20.0]

@@ -162,3 +162,25 @@ def test_demo_rollout_is_async_only_with_two_cores_per_lane() -> None:
     assert demo_rollout(demo, 2, cores=2) == "serial"
     assert demo_rollout(demo, 2, cores=4) == "async"
     assert demo_rollout(demo.model_copy(update={"rollout": "async"}), 2, cores=2) == "async"
+
+
+def test_progressive_budget_leaves_room_for_the_residual_gate() -> None:
+    """The residual gate's episodes count as training time, so the planner takes their predicted
+    cost (2 x residual_gate_episodes x max_episode_steps x the fine level's step cost) out of the
+    residual stage: base + filter + residual + gate = the budget every learner gets; with the
+    gate off the residual stage gets that time back."""
+    from mlprl.experiments.demo_plan import plan_demo
+
+    variants = load_demo_variants(DEMO, ["progressive.residual_gate_episodes=10"])
+    plan, demo, cfg, _ = choose_plan(variants, FakeProbe(0.5))
+    step_s = plan["costs"]["levels"][-1]["step_s"]
+    gate = plan["progressive_gate_seconds"][-1]
+    assert gate == pytest.approx(2 * 10 * cfg.env.max_episode_steps * step_s)
+    base, resid = plan["progressive_level_seconds"]
+    assert base + plan["progressive_filter_seconds"] + resid + gate == pytest.approx(
+        plan["train_s_per_method"])
+    off = cfg.model_copy(update={"progressive": cfg.progressive.model_copy(
+        update={"residual_gate_episodes": 0})})
+    plan0 = plan_demo(demo, off, plan["costs"])
+    assert plan0["progressive_gate_seconds"] == [0.0]
+    assert plan0["progressive_level_seconds"][-1] == pytest.approx(resid + gate)

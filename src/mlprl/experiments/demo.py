@@ -272,7 +272,10 @@ def run_demo(
         + ", ".join(f"{s:.0f} s" for s in plan["progressive_level_seconds"][:1])
         + " at the coarsest level"
         + (f", {plan['progressive_filter_seconds']:.0f} s per filter stage, "
-           f"{plan['progressive_level_seconds'][-1]:.0f} s per residual stage" if len(lv) > 1 else ""),
+           f"{plan['progressive_level_seconds'][-1]:.0f} s per residual stage"
+           + (f" and {plan['progressive_gate_seconds'][-1]:.0f} s predicted for its gate"
+              if plan.get("progressive_gate_seconds") and plan["progressive_gate_seconds"][-1] > 0
+              else "") if len(lv) > 1 else ""),
         f"Jobs ran as {len(plan['lanes'])} concurrent process(es) with one thread each "
         f"({plan['rollout']} rollout"
         + (": each learner's simulation in a worker process beside it" if plan["rollout"] == "async"

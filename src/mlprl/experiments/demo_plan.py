@@ -8,7 +8,10 @@ method; periodic evaluations; the PID gain search; start-up) and gives each lear
 same training wall-time budget with what is left of ``minutes``:
 
 - progressive: ``base_share`` of the budget at the coarsest level, ``filter_share`` per filter
-  stage, the rest split evenly over the residual stages;
+  stage, the rest, less the predicted cost of each residual stage's gate (counted as training
+  time: 2 x ``progressive.residual_gate_episodes`` episodes of ``env.max_episode_steps`` control
+  steps at the stage's level, :func:`residual_gate_seconds`), split evenly over the residual
+  stages;
 - sac: the whole budget at the finest level (``schedule.sac_seconds``).
 
 :func:`choose_plan` tries the demo as configured, then each of its ``fallbacks`` (cheaper
@@ -252,6 +255,18 @@ def minutes_needed(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, A
     return (demo.report_s + max(f + n * demo.min_train_s for f, n in per_lane)) / 60.0
 
 
+def residual_gate_seconds(cfg: ExperimentConfig, step_s: float) -> float:
+    """Predicted wall seconds of one residual stage's gate at a level costing ``step_s`` per
+    control step: 2 x the gate's episodes (with and without the new module) of at most
+    ``env.max_episode_steps`` control steps (0 when the gate is off)."""
+    fields = cfg.progressive.method_fields()
+    episodes = fields["residual_gate_episodes"]
+    if episodes is None:
+        episodes = fields["stage_gate_episodes"]
+    steps = cfg.env.max_episode_steps or 0
+    return 2.0 * float(episodes) * float(steps) * float(step_s)
+
+
 def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) -> dict[str, Any]:
     """Budgets and per-method configs from measured costs (see the module docstring)."""
     total_s = demo.minutes * 60.0
@@ -277,9 +292,13 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
     # progressive stage seconds and step estimate (for the periodic-eval spacing)
     base_s = demo.base_share * train_s
     filt_s = demo.filter_share * train_s if n_levels > 1 else 0.0
-    resid_s = (train_s - base_s - filt_s * (n_levels - 1)) / max(1, n_levels - 1) if n_levels > 1 else 0.0
+    gate_s = [residual_gate_seconds(cfg, levels[k]["step_s"]) for k in range(1, n_levels)]
+    resid_s = ((train_s - base_s - filt_s * (n_levels - 1) - sum(gate_s)) / max(1, n_levels - 1)
+               if n_levels > 1 else 0.0)
     if n_levels > 1 and resid_s <= 0:
-        raise ConfigError("demo.base_share + demo.filter_share * (levels - 1) must be < 1")
+        raise ConfigError("demo.base_share + demo.filter_share * (levels - 1) must be < 1, "
+                          "with room left for the residual gates' episodes "
+                          f"({sum(gate_s):.0f} s predicted; progressive.residual_gate_episodes)")
     level_seconds = [base_s] + [resid_s] * (n_levels - 1) if n_levels > 1 else [train_s]
     rollout = demo_rollout(demo, len(lanes))
 
@@ -331,6 +350,7 @@ def plan_demo(demo: DemoSettings, cfg: ExperimentConfig, costs: dict[str, Any]) 
         "train_s_per_method": train_s,
         "progressive_level_seconds": level_seconds,
         "progressive_filter_seconds": filt_s,
+        "progressive_gate_seconds": gate_s,
         "eval_every_steps": {m: eval_every[m] for m in demo.methods if m in eval_every},
         "predicted_steps": {m: est_steps[m] for m in demo.methods if m in est_steps},
         "predicted_fixed_s": fixed,
