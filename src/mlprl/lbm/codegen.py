@@ -325,9 +325,10 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
           # (rows padded to whole lines: two threads never write one line)
           f"    evs = np.empty((nchunks, {-(-2 * q // BUF_W) * BUF_W}), dtype=fo.dtype)",
           f"    lbs = np.empty((nchunks, {q * BUF_W}), dtype=fo.dtype)"]
-    L += ["    for ch in prange(nchunks):",
-          f"        tmp = np.empty(({q}, 1), dtype=fo.dtype)",
-          "        ev = evs[ch]",
+    L += ["    for ch in prange(nchunks):"]
+    if not inline:  # the node function's gather scratch (the inline pass needs none)
+        L += [f"        tmp = np.empty(({q}, 1), dtype=fo.dtype)"]
+    L += ["        ev = evs[ch]",
           "        evp = array_pointer(ev)",
           "        lbp = array_pointer(lbs[ch])"]
     L += ["        r0 = ch * nrows // nchunks",

@@ -711,7 +711,6 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
     evs = np.empty((nchunks, 32), dtype=fo.dtype)
     lbs = np.empty((nchunks, 288), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((9, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
@@ -1521,7 +1520,6 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
     evs = np.empty((nchunks, 32), dtype=fo.dtype)
     lbs = np.empty((nchunks, 288), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((9, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
@@ -2320,7 +2318,6 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kin
     evs = np.empty((nchunks, 32), dtype=fo.dtype)
     lbs = np.empty((nchunks, 288), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((9, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
