@@ -259,10 +259,11 @@ def residual_gate_seconds(cfg: ExperimentConfig, step_s: float) -> float:
     """Predicted wall seconds of one residual stage's gate at a level costing ``step_s`` per
     control step: 2 x the gate's episodes (with and without the new module) of at most
     ``env.max_episode_steps`` control steps (0 when the gate is off)."""
+    from mlprl.rl.method_config import gate_episodes
+
     fields = cfg.progressive.method_fields()
-    episodes = fields["residual_gate_episodes"]
-    if episodes is None:
-        episodes = fields["stage_gate_episodes"]
+    episodes = gate_episodes("residual", fields["stage_gate_episodes"],
+                             fields["residual_gate_episodes"])
     steps = cfg.env.max_episode_steps or 0
     return 2.0 * float(episodes) * float(steps) * float(step_s)
 

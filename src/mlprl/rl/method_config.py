@@ -151,6 +151,15 @@ LEGACY_RESIDUAL_OPTIONS: dict[str, Any] = {
 and continues exactly as it was trained, whatever the current defaults are."""
 
 
+def gate_episodes(kind: str, stage_gate_episodes: int, residual_gate_episodes: int | None) -> int:
+    """Episodes of the stage gate at the end of a stage of ``kind`` (0 = no gate):
+    ``stage_gate_episodes`` for filter stages; for residual stages ``residual_gate_episodes``
+    when it is set (None follows ``stage_gate_episodes``); base stages are never gated."""
+    if kind == "residual" and residual_gate_episodes is not None:
+        return int(residual_gate_episodes)
+    return int(stage_gate_episodes) if kind in ("filter", "residual") else 0
+
+
 @dataclass(frozen=True)
 class MethodConfig:
     """Everything :func:`make_method` needs besides the environments."""

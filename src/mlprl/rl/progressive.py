@@ -43,6 +43,7 @@ import numpy as np
 import torch
 
 from mlprl.rl.method import StagePlan
+from mlprl.rl.method_config import gate_episodes
 from mlprl.rl.multilevel import MultiLevelPolicy
 from mlprl.rl.sac import SAC
 from mlprl.rl.staged import StagedSACTrainer, with_walls
@@ -196,9 +197,7 @@ class ProgressiveSAC(StagedSACTrainer):
         """Episodes of the stage gate at the end of ``plan`` (0 = no gate): ``stage_gate_episodes``
         for filter stages; for residual stages ``residual_gate_episodes`` when it is set."""
         c = self.config
-        if plan.kind == "residual" and c.residual_gate_episodes is not None:
-            return c.residual_gate_episodes
-        return c.stage_gate_episodes if plan.kind in ("filter", "residual") else 0
+        return gate_episodes(plan.kind, c.stage_gate_episodes, c.residual_gate_episodes)
 
     def _stage_end_note(self, plan: StagePlan) -> str | None:
         n = self._gate_episodes(plan)
