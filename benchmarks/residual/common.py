@@ -75,6 +75,50 @@ def open_with_options(run_dir: Path, checkpoint: str | None, options: dict[str, 
     return run, method, name
 
 
+def base_end_checkpoint(run_dir: Path) -> str:
+    """Name of the run's checkpoint written when its base stage ended (its buffer holds the
+    base stage's level-0 transitions, before the resolution change clears it)."""
+    for d in sorted((Path(run_dir) / "checkpoints").iterdir()):
+        man = d / "method" / "manifest.json"
+        if not man.is_file():
+            continue
+        m = json.loads(man.read_text())
+        c, plan = m["counters"], m["stage_plan"]
+        i = int(c["stage_index"])
+        if (not c["stage_started"] and 0 < i < len(plan) and plan[i - 1]["kind"] == "base"
+                and plan[i]["level"] != plan[i - 1]["level"]):
+            return d.name
+    raise SystemExit(f"{run_dir}: no checkpoint at the end of the base stage")
+
+
+def attach_prior_buffer(run_dir: Path, method) -> str | None:
+    """For ``residual_prior_fraction`` > 0 on a checkpoint written without a prior buffer: the
+    prior buffer a run with the option would have kept at the resolution change, built the same
+    way (``_keep_prior_buffer``) from the buffer of the run's base-stage end checkpoint (the
+    base stage's own level-0 transitions, all of them). Returns that checkpoint's name."""
+    from mlprl.rl.buffer import ReplayBuffer
+    from mlprl.rl.checkpoint import read_arrays, read_manifest
+
+    if method.config.residual_prior_fraction <= 0.0 or method.prior_buffer is not None:
+        return None
+    name = base_end_checkpoint(run_dir)
+    d = Path(run_dir) / "checkpoints" / name / "method"
+    man = read_manifest(d)
+    state = dict(man["buffer"])
+    state.update(read_arrays(d, "buffer"))
+    base = ReplayBuffer(tuple(state["obs_shape"]), int(state["action_dim"]), int(state["capacity"]))
+    base.load_state_dict(state)
+    plan = man["stage_plan"]
+    i = int(man["counters"]["stage_index"])
+    fine = method.buffer
+    method.buffer = base
+    try:
+        method._keep_prior_buffer(int(plan[i - 1]["level"]), int(plan[i]["level"]))
+    finally:
+        method.buffer = fine
+    return name
+
+
 def eval_variant(run, method, variant: str, task_indices=None, level: int | None = None):
     """Table III metrics of one policy variant (``step1``/``step2``/``step3``) at ``level``
     (default finest) on the suite (or a subset of it)."""

@@ -6,7 +6,9 @@ stage, with changed method options; log diagnostics through the stage and evalua
 
 ``--set`` replaces method-config entries (``mlprl.rl.method_config.MethodConfig`` fields, e.g.
 ``residual_bound=1.5``, ``level_steps=[8000,15000]``, ``residual_train_alpha=false``;
-dotted for the SAC section: ``sac.n_critics=10``). Writes
+dotted for the SAC section: ``sac.n_critics=10``). With ``residual_prior_fraction`` > 0 and a
+checkpoint without a prior buffer, the prior buffer is rebuilt from the buffer of the run's
+base-stage end checkpoint (the level-0 transitions the resolution change would have kept). Writes
 ``RUN_DIR/residual/<tag>.json`` (options, diagnostics, periodic evaluations on the run's
 ``train.eval_tasks``, final step2/step3 on the whole suite; step1/step2 are cached in
 ``RUN_DIR/residual/start.json``, taken from the run's ``eval/final.json`` or, without it, from
@@ -23,7 +25,14 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import diagnostics, eval_variant, open_with_options, parse_sets, term_sums  # noqa: E402
+from common import (  # noqa: E402
+    attach_prior_buffer,
+    diagnostics,
+    eval_variant,
+    open_with_options,
+    parse_sets,
+    term_sums,
+)
 
 
 def summary(res: dict) -> dict:
@@ -52,6 +61,10 @@ def main() -> None:
     torch.set_num_threads(1)
     options = parse_sets(args.sets)
     run, method, ckpt = open_with_options(args.run_dir, args.checkpoint, options)
+    prior_from = attach_prior_buffer(args.run_dir, method)
+    if prior_from is not None:
+        print(f"prior buffer: {method.prior_buffer.size} level-{method.prior_level} transitions"
+              f" from {prior_from}", flush=True)
     out_dir = args.run_dir / "residual"
     out_dir.mkdir(exist_ok=True)
     start_path = out_dir / "start.json"
@@ -86,6 +99,8 @@ def main() -> None:
     record: dict = {
         "run_dir": str(args.run_dir), "checkpoint": ckpt, "options": options,
         "freeze_critic": args.freeze_critic, "diag": [], "evals": [], "argv": sys.argv[1:],
+        "prior_buffer_from": prior_from,
+        "prior_buffer_size": None if method.prior_buffer is None else method.prior_buffer.size,
     }
     t0 = time.perf_counter()
     eval_tasks = list(run.config.train.eval_tasks)

@@ -239,17 +239,18 @@ PUBLISHED_ALGORITHM_1 = {
     "residual_data_warmup": 0.0,
     "residual_critic_reset": False,
     "residual_critic_warmup_gradient_steps": None,
+    "residual_prior_fraction": 0.0,
 }
 """The progressive settings of Algorithm 1 as published (``progressive.published: true``): no
 bound, pull, gate, conservative term, data warm-up, critic reset or extra burn-in updates in the
-residual stages."""
+residual stages, and no prior-level data in their critic batches."""
 
 
 class ProgressiveSettings(ConfigSection):
     """Progressive only: residual modules, critic input and the plateau rule."""
 
     published: bool = False
-    """Algorithm 1 exactly as published: residual_bound null, residual_bc_weight 0, residual_gate_episodes 0, stage_gate_episodes 0, residual_conservative_weight 0, residual_data_warmup 0, residual_critic_reset false and residual_critic_warmup_gradient_steps null (setting any of them to another value beside it is an error)."""
+    """Algorithm 1 exactly as published: residual_bound null, residual_bc_weight 0, residual_gate_episodes 0, stage_gate_episodes 0, residual_conservative_weight 0, residual_data_warmup 0, residual_critic_reset false, residual_critic_warmup_gradient_steps null and residual_prior_fraction 0 (setting any of them to another value beside it is an error)."""
 
     residual_init_log_std: float = Field(-5.0, ge=-20.0, le=2.0)
     """Initial pre-squash log std of a new residual module (its mean starts at exactly 0)."""
@@ -277,6 +278,8 @@ class ProgressiveSettings(ConfigSection):
     """At the start of each residual stage replace the critics with freshly initialised ones shaped by sac.n_critics, sac.critic_subset and sac.critic_layer_norm (e.g. a LayerNorm ensemble), trained from the new level's buffer during the critic burn-in; false keeps the earlier stages' critics (the paper)."""
     residual_critic_warmup_gradient_steps: int | None = Field(None, ge=1, le=10_000)
     """Gradient updates per round during a residual stage's critic burn-in (critic only); null = sac.gradient_steps."""
+    residual_prior_fraction: float = Field(0.0, ge=0.0, lt=1.0)
+    """Share of each residual-stage critic batch drawn from the previous resolution's buffer, kept instead of freed at the resolution change (RLPD's symmetric sampling with the coarser level's transitions as prior data; their TD target takes the previous level's policy's action); the actor and alpha use fine-level states only; 0 = off (Algorithm 1 as published)."""
     critic_input: Literal["filtered", "raw"] = "filtered"
     """What the critic sees: the fully filtered state (the paper) or the raw window."""
     plateau: PlateauSettings = Field(default_factory=PlateauSettings)

@@ -147,6 +147,7 @@ LEGACY_RESIDUAL_OPTIONS: dict[str, Any] = {
     "residual_train_alpha": True,
     "residual_critic_reset": False,
     "residual_critic_warmup_gradient_steps": None,
+    "residual_prior_fraction": 0.0,
 }
 """The residual-stage options' values before they existed (Algorithm 1 as published): what
 :meth:`MethodConfig.from_dict` fills in for a manifest that lacks them, so that an old run loads
@@ -259,6 +260,15 @@ class MethodConfig:
     """Gradient updates per round during a residual stage's critic burn-in (critic only); None =
     ``sac.gradient_steps``. A higher update-to-data ratio lets a reset critic back up its values
     before the residual module trains (REDQ and RLPD use 20). Allowed: >= 1 or None."""
+    residual_prior_fraction: float = 0.0
+    """Share of each residual-stage *critic* batch drawn from the previous resolution's buffer,
+    which is then kept (not freed) when the resolution changes: RLPD's symmetric sampling (Ball
+    et al. 2023) with the coarser level's transitions as the prior data. ``floor(fraction *
+    sac.batch_size)`` rows come from that buffer, the rest are the first rows of the fine-level
+    batch; a prior row's critic input and TD-target action are the previous level's policy's
+    (for level 1: the frozen base alone on the raw coarse window). The actor, alpha and the pull
+    use the fine-level batch only. 0 = off (the buffer is freed, Algorithm 1 as published).
+    Allowed: [0, 1)."""
     critic_input: Literal["filtered", "raw"] = "filtered"
     """What the critic's state input is: the fully filtered state s^1 = F(...F(s^p)) + s^i (the
     paper) or the raw window + s^i. See docs/method.md."""
@@ -379,6 +389,13 @@ class MethodConfig:
             "MethodConfig.residual_critic_warmup_gradient_steps",
             "an int in [1, 10000] or None",
             self.residual_critic_warmup_gradient_steps,
+        )
+        require(
+            math.isfinite(self.residual_prior_fraction)
+            and 0.0 <= self.residual_prior_fraction < 1.0,
+            "MethodConfig.residual_prior_fraction",
+            "[0, 1)",
+            self.residual_prior_fraction,
         )
         require(
             self.critic_input in ("filtered", "raw"),

@@ -25,11 +25,19 @@ bypassed (``filter_bypassed``, a saved buffer; set by the progressive trainer's 
 a filter stage made the policy worse): it then passes its input through unchanged, so the level
 below sees the window as is and that level's residual module sees only ``0 + s^i``. A residual
 module can be reset to its initial no-op state (:meth:`reset_residual`).
+
+Rows of a coarser level (:meth:`MultiLevelPolicy.rows_at`): within the context, the rows of a
+batch marked by a mask are treated as states of a coarser level, where fewer modules were active
+(for level 0: the base alone on the raw window): ``sample``, ``deterministic`` and
+``filtered_obs`` give those rows the coarser policy's values, the other rows the active policy's.
+The residual stage's critic update uses it for the previous resolution's transitions in its batch
+(``residual_prior_fraction``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+from collections.abc import Iterator, Sequence
 
 import torch
 from torch import nn
@@ -113,6 +121,8 @@ class MultiLevelPolicy(nn.Module):
         self.register_buffer("filter_bypassed", torch.zeros(n_levels - 1, dtype=torch.bool))
         self._residual_init_log_std = float(residual_init_log_std)
         self._identity = nn.Identity()
+        self._rows: tuple[torch.Tensor, int, int] | None = None
+        """Set inside :meth:`rows_at`: (mask (B,), n_filters, n_residuals) of the marked rows."""
         self._bypassed: tuple[bool, ...] = (False,) * (n_levels - 1)
         """Host copy of ``filter_bypassed`` (refreshed when the flags are set or loaded), so a
         forward pass does not read the buffer back from its device."""
@@ -158,6 +168,40 @@ class MultiLevelPolicy(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
         self._bypassed = tuple(self.filter_bypassed.tolist())
 
+    @contextlib.contextmanager
+    def rows_at(self, mask: torch.Tensor, n_filters: int, n_residuals: int) -> Iterator[None]:
+        """Within the block, the rows where ``mask`` (B,) is True are states of a coarser level
+        whose policy has ``n_filters`` filters and ``n_residuals`` residual modules (e.g. 0, 0:
+        the base alone on the raw window): ``sample``, ``deterministic`` (without explicit
+        module counts) and ``filtered_obs`` of a batch of B rows give them that policy's values,
+        the other rows the active policy's. Batches of another size raise ValueError."""
+        mask = torch.as_tensor(mask, dtype=torch.bool)
+        if mask.ndim != 1:
+            raise ValueError(f"mask must be 1-D (B,), got shape {tuple(mask.shape)}")
+        f, r = self.active
+        if not 0 <= n_residuals <= n_filters <= f:
+            raise ValueError(
+                f"need 0 <= n_residuals ({n_residuals}) <= n_filters ({n_filters}) <= the active"
+                f" filters ({f})"
+            )
+        if self._rows is not None:
+            raise RuntimeError("rows_at does not nest")
+        self._rows = (mask, int(n_filters), int(n_residuals))
+        try:
+            yield
+        finally:
+            self._rows = None
+
+    def _marked_rows(self, obs: torch.Tensor) -> tuple[torch.Tensor, int, int] | None:
+        if self._rows is None:
+            return None
+        mask, f, r = self._rows
+        if obs.shape[0] != mask.shape[0]:
+            raise ValueError(
+                f"rows_at was given a mask of {mask.shape[0]} rows, got a batch of {obs.shape[0]}"
+            )
+        return mask.to(obs.device).unsqueeze(-1), f, r
+
     @property
     def active(self) -> tuple[int, int]:
         """``(n_filters, n_residuals)``."""
@@ -178,7 +222,19 @@ class MultiLevelPolicy(nn.Module):
     def gaussian_params(
         self, obs: torch.Tensor, n_filters: int | None = None, n_residuals: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Pre-squash ``(mean, log_std)`` of the summed Gaussian (active modules unless given)."""
+        """Pre-squash ``(mean, log_std)`` of the summed Gaussian (active modules unless given;
+        inside :meth:`rows_at` without given counts, the marked rows get the coarser policy's)."""
+        marked = self._marked_rows(obs) if n_filters is None and n_residuals is None else None
+        if marked is not None:
+            sel, f0, r0 = marked
+            mean, log_std = self._gaussian_params(obs, None, None)
+            mean0, log_std0 = self._gaussian_params(obs, f0, r0)
+            return torch.where(sel, mean0, mean), torch.where(sel, log_std0, log_std)
+        return self._gaussian_params(obs, n_filters, n_residuals)
+
+    def _gaussian_params(
+        self, obs: torch.Tensor, n_filters: int | None, n_residuals: int | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         f_act, r_act = self.active
         f = f_act if n_filters is None else int(n_filters)
         r = r_act if n_residuals is None else int(n_residuals)
@@ -243,9 +299,15 @@ class MultiLevelPolicy(nn.Module):
 
     # ------------------------------------------------------------------ critic input, filter loss
     def filtered_obs(self, obs: torch.Tensor) -> torch.Tensor:
-        """``hats[0] + s^i``: the fully filtered state (what the critic sees in 'filtered' mode)."""
+        """``hats[0] + s^i``: the fully filtered state (what the critic sees in 'filtered' mode;
+        inside :meth:`rows_at`, the marked rows through the coarser level's filters only)."""
         _, task = self._split(obs)
-        return torch.cat((self.windows(obs)[0], task), -1)
+        out = torch.cat((self.windows(obs)[0], task), -1)
+        marked = self._marked_rows(obs)
+        if marked is None:
+            return out
+        sel, f0, _ = marked
+        return torch.where(sel, torch.cat((self.windows(obs, f0)[0], task), -1), out)
 
     def filter_loss(self, obs: torch.Tensor, level_gamma: float = 0.5) -> torch.Tensor:
         """J_F of the active filter chain on a batch of flat observations."""

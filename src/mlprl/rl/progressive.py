@@ -16,7 +16,9 @@
    through the whole stage, burn-in included); a freshly initialised critic for each residual
    stage (``residual_critic_reset``: e.g. a LayerNorm ensemble, ``sac.n_critics``,
    ``sac.critic_subset``, ``sac.critic_layer_norm``) with more updates during its burn-in
-   (``residual_critic_warmup_gradient_steps``).
+   (``residual_critic_warmup_gradient_steps``); prior-level data in the critic's batches
+   (``residual_prior_fraction``: RLPD's symmetric sampling, the previous resolution's buffer
+   kept at the resolution change; the actor and alpha see fine-level states only).
 
 Optional stage gate (``stage_gate_episodes`` > 0; not in the paper, off by default): when a filter
 or residual stage ends, the policy with and without its new module is evaluated on a few
@@ -152,6 +154,67 @@ class ProgressiveSAC(StagedSACTrainer):
             self._update_after = max(
                 self._update_after, min(self.buffer.size + n, self.buffer.capacity)
             )
+
+    def _keeps_prior_buffer(self) -> bool:
+        return self.config.residual_prior_fraction > 0.0
+
+    def _update_once(self, plan: StagePlan, kwargs: dict[str, Any]) -> dict[str, float]:
+        """One update; in a residual stage with ``residual_prior_fraction`` > 0 and a prior
+        buffer, the critic's batch mixes the two resolutions (see :meth:`_mixed_update`)."""
+        f = self.config.residual_prior_fraction
+        prior = self.prior_buffer
+        if plan.kind != "residual" or f <= 0.0 or prior is None or prior.size == 0:
+            return super()._update_once(plan, kwargs)
+        return self._mixed_update(plan, kwargs)
+
+    def prior_rows(self) -> int:
+        """Rows of each residual-stage critic batch drawn from the prior buffer:
+        ``floor(residual_prior_fraction * sac.batch_size)`` (< batch_size, as the fraction < 1)."""
+        return int(math.floor(self.config.residual_prior_fraction * self.config.sac.batch_size))
+
+    def _mixed_update(self, plan: StagePlan, kwargs: dict[str, Any]) -> dict[str, float]:
+        """RLPD's symmetric sampling with the previous resolution's transitions as prior data.
+
+        The fine-level batch of ``sac.batch_size`` rows is drawn as without prior data; the
+        critic's batch is its first ``batch_size - n`` rows followed by ``n`` =
+        :meth:`prior_rows` rows of the prior buffer. The prior rows are states of the previous
+        level, so their critic input and their TD target's next action are the previous level's
+        policy's (``MultiLevelPolicy.rows_at``; for level 1 the frozen base alone on the raw
+        coarse window). The critic steps first on the mixed batch (alpha and the actor frozen),
+        then the actor and alpha on the whole fine-level batch through the updated critic: the
+        order and the alpha of one SAC update, with the actor loss, the pull and alpha's loss on
+        fine-level states only. Counts as one update (``learner.num_updates``)."""
+        sac = self.config.sac
+        fine = self.buffer.sample(sac.batch_size, sac.device)
+        n = self.prior_rows()
+        train_critic = kwargs.get("train_critic", True)
+        train_actor = kwargs.get("train_actor", True)
+        train_alpha = kwargs.get("train_alpha", True) and sac.autotune_alpha
+        metrics: dict[str, float] = {}
+        calls = 0
+        if train_critic:
+            old = self.prior_buffer.sample(n, sac.device)
+            k = sac.batch_size - n
+            mixed = type(fine)(*(torch.cat((a[:k], b)) for a, b in zip(fine, old, strict=True)))
+            mask = torch.cat((torch.zeros(k, dtype=torch.bool), torch.ones(n, dtype=torch.bool)))
+            level = self.prior_level if self.prior_level is not None else plan.level - 1
+            ckw = {}
+            if "conservative_weight" in kwargs:
+                ckw["conservative_weight"] = kwargs["conservative_weight"]
+            with self.policy.rows_at(mask, level, level):
+                metrics.update(self.learner.update(
+                    mixed, train_actor=False, train_alpha=False, train_critic=True, **ckw
+                ))
+            calls += 1
+        if train_actor or train_alpha:
+            akw = {k: v for k, v in kwargs.items() if k == "extra_actor_loss"}
+            metrics.update(self.learner.update(
+                fine, train_actor=train_actor, train_alpha=train_alpha, train_critic=False, **akw
+            ))
+            calls += 1
+        if calls == 2:
+            self.learner.num_updates -= 1
+        return metrics
 
     def _in_critic_warmup(self, plan: StagePlan) -> bool:
         """True while a residual stage is in its critic-only share (``residual_critic_warmup``)."""

@@ -5,7 +5,9 @@ of environment steps at one ladder level, with one SAC learner and one replay bu
 
 - at a stage start, the buffer is cleared if the stage's level differs from the previous stage's
   (the buffer is kept between consecutive stages at one resolution); the entropy coefficient,
-  networks and optimisers carry on;
+  networks and optimisers carry on; a subclass that samples prior data
+  (:meth:`StagedSACTrainer._keeps_prior_buffer`) first moves the old buffer's transitions into
+  ``prior_buffer`` (saved in checkpoints; replaced at the next resolution change);
 - the very first stage collects ``sac.learning_starts`` transitions with uniform random actions
   before its first update; a later stage that starts with an empty buffer (a resolution change)
   collects ``min(sac.learning_starts, sac.batch_size)`` transitions with the current stochastic
@@ -128,6 +130,11 @@ class StagedSACTrainer(Method):
         self.buffer = ReplayBuffer(
             self.layout.flat_dim, self.action_dim, sac.buffer_size, seed=sac.seed + 2
         )
+        self.prior_buffer: ReplayBuffer | None = None
+        """The previous resolution's transitions, kept at the last resolution change when
+        :meth:`_keeps_prior_buffer` says so (None otherwise)."""
+        self.prior_level: int | None = None
+        """The level of ``prior_buffer``'s transitions."""
         self.rng = np.random.default_rng(config.seed)
         self.global_step = 0
         self.stage_index = 0
@@ -165,6 +172,16 @@ class StagedSACTrainer(Method):
     def _stage_end_note(self, plan: StagePlan) -> str | None:
         """Work done when a stage ends, before its end event (a one-line note for it, or None)."""
         return None
+
+    def _keeps_prior_buffer(self) -> bool:
+        """Whether a resolution change keeps the old buffer's transitions as ``prior_buffer``
+        (instead of freeing them)."""
+        return False
+
+    def _update_once(self, plan: StagePlan, kwargs: dict[str, Any]) -> dict[str, float]:
+        """One gradient update of the stage: :meth:`SAC.update` on a batch of the buffer."""
+        sac = self.config.sac
+        return self.learner.update(self.buffer.sample(sac.batch_size, sac.device), **kwargs)
 
     _method_names: tuple[str, ...] = ()
     """Manifest method names :meth:`load` accepts."""
@@ -249,6 +266,8 @@ class StagedSACTrainer(Method):
         plan = self._plan[i]
         prev_level = self._plan[i - 1].level if i > 0 else None
         if prev_level is not None and prev_level != plan.level:
+            if self._keeps_prior_buffer():
+                self._keep_prior_buffer(prev_level, plan.level)
             self.buffer.clear()
         self._prepare_stage_counters(plan)
         self._configure_stage(plan)
@@ -268,6 +287,22 @@ class StagedSACTrainer(Method):
             }
         )
         self._emit(StageEvent(self.global_step, i, plan.kind, plan.level, "stage_start"))
+
+    def _keep_prior_buffer(self, prev_level: int, level: int) -> None:
+        """Copy the buffer's transitions (of ``prev_level``) into ``prior_buffer``, a buffer
+        holding exactly them with its own sampling generator (seeded from ``sac.seed`` and
+        ``level``); an empty buffer keeps none."""
+        n = self.buffer.size
+        if n == 0:
+            self.prior_buffer, self.prior_level = None, None
+            return
+        old = self.buffer
+        prior = ReplayBuffer(
+            old.obs_shape, old.action_dim, n, seed=self.config.sac.seed + 3 + 1000 * level
+        )
+        prior.add_batch(old.obs[:n], old.actions[:n], old.rewards[:n], old.next_obs[:n],
+                        old.terminated[:n])
+        self.prior_buffer, self.prior_level = prior, int(prev_level)
 
     def _prepare_stage_counters(self, plan: StagePlan) -> None:
         """Warm-up thresholds (buffer sizes) of a starting stage."""
@@ -333,11 +368,10 @@ class StagedSACTrainer(Method):
         return self.config.sac.gradient_steps
 
     def _update_round(self, plan: StagePlan) -> dict[str, float]:
-        sac = self.config.sac
         kwargs = self._update_kwargs(plan)
         metrics: dict[str, float] = {}
         for _ in range(self._gradient_steps(plan)):
-            metrics = self.learner.update(self.buffer.sample(sac.batch_size, sac.device), **kwargs)
+            metrics = self._update_once(plan, kwargs)
         self._last_metrics = metrics
         return metrics
 
@@ -613,15 +647,26 @@ class StagedSACTrainer(Method):
             "plateau": self._plateau.state_dict(),
             "rng": rng_state_to_json(self.rng),
             "buffer": buffer_scalars,
+            **self._prior_manifest(),
         }
+
+    def _prior_manifest(self) -> dict[str, Any]:
+        """The prior buffer's scalars and level for the manifest (nothing when there is none)."""
+        if self.prior_buffer is None:
+            return {}
+        _, scalars = buffer_arrays(self.prior_buffer.state_dict())
+        return {"prior_buffer": {**scalars, "level": self.prior_level}}
 
     def save(self, directory: str | Path) -> Path:
         arrays, _ = buffer_arrays(self.buffer.state_dict())
+        groups = {"buffer": arrays}
+        if self.prior_buffer is not None:
+            groups["prior_buffer"] = buffer_arrays(self.prior_buffer.state_dict())[0]
         tensors = {
             "learner": self.learner.state_dict(),
             "torch_rng": {"cpu": torch.get_rng_state()},
         }
-        return write_checkpoint(directory, self._manifest(), tensors, {"buffer": arrays})
+        return write_checkpoint(directory, self._manifest(), tensors, groups)
 
     @classmethod
     def load(cls, directory: str | Path, env_factories: Sequence[EnvFactory]) -> StagedSACTrainer:
@@ -655,6 +700,18 @@ class StagedSACTrainer(Method):
         buf = dict(manifest["buffer"])
         buf.update(read_arrays(directory, "buffer"))
         self.buffer.load_state_dict(buf)
+        prior = manifest.get("prior_buffer")
+        if prior is None:
+            self.prior_buffer, self.prior_level = None, None
+        else:
+            prior = dict(prior)
+            level = prior.pop("level")
+            prior.update(read_arrays(directory, "prior_buffer"))
+            self.prior_buffer = ReplayBuffer(
+                tuple(prior["obs_shape"]), int(prior["action_dim"]), int(prior["capacity"])
+            )
+            self.prior_buffer.load_state_dict(prior)
+            self.prior_level = None if level is None else int(level)
         c = manifest["counters"]
         self.global_step = int(c["global_step"])
         self.stage_index = int(c["stage_index"])
