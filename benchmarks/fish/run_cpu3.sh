@@ -4,7 +4,8 @@
 # unfinished run from its newest checkpoint (mlprl train --resume) and skips finished ones.
 #   nice -n 19 benchmarks/fish/run_cpu3.sh [OUT_DIR] [extra --set overrides...]
 # Runs one training at a time (seed 0: progressive, sac; seed 1: progressive, sac), one simulation
-# and one torch thread each. SIGTERM/SIGINT: the running training checkpoints and exits with
+# and one torch thread each. Each SAC run trains for the training wall time its seed's progressive
+# run recorded (schedule.sac_seconds = that run's train_wall_s; the config's sac_steps is lifted). SIGTERM/SIGINT: the running training checkpoints and exits with
 # status interrupted; the script stops there, and rerunning it resumes that run.
 set -euo pipefail
 export NUMBA_NUM_THREADS="${NUMBA_NUM_THREADS:-1}" OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
@@ -20,6 +21,13 @@ for seed in 0 1; do
       "$mlprl" train --resume "$existing" --quiet
     else
       sets=(--set "method=$method" --set "seed=$seed")
+      if [[ "$method" == sac ]]; then
+        # Equal training wall time: SAC trains for the seconds the same seed's progressive run
+        # recorded (its train_wall_s), with a step budget that does not bind first.
+        prog="${dirs[-1]}"
+        wall=$("${mlprl%/mlprl}/python" -c 'import json,sys; d=json.load(open(sys.argv[1])); assert d["status"]=="finished", d["status"]; print(round(d["train_wall_s"], 1))' "$prog/run.json")
+        sets+=(--set "schedule.sac_seconds=$wall" --set "schedule.sac_steps=100000000")
+      fi
       for extra in "$@"; do sets+=(--set "$extra"); done
       "$mlprl" train configs/fish-cpu3.yaml --out "$out" --quiet "${sets[@]}"
       existing=$(ls -d "$out"/fish__"$method"__"$seed"__* | head -n 1)
