@@ -165,3 +165,23 @@ def test_search_times_ours_in_turn_with_the_fastest():
     assert len(out["lbmpy_timing"]["samples_mlups"]) == 3
     assert len(calls) == 2 + 3 * out["ours_timing"]["steps_per_sample"]
     assert out["lbmpy_check"]["passed"] is True
+
+
+def test_bench_lbm_on_cuda_without_a_gpu_says_so_in_one_line():
+    """``mlprl bench lbm --device cuda`` on a machine without a CUDA GPU: exit code 2 and the
+    solver's one-line message, no traceback (it used to fail inside the bandwidth probe)."""
+    import os
+
+    from numba import cuda
+    from typer.testing import CliRunner
+
+    from mlprl.cli import app
+
+    if os.environ.get("NUMBA_ENABLE_CUDASIM") == "1" or cuda.is_available():
+        pytest.skip("a CUDA device (or the simulator) is visible")
+    result = CliRunner().invoke(app, ["bench", "lbm", "--device", "cuda", "--quick"])
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        "error: device='cuda' needs a CUDA GPU visible to numba-cuda (or NUMBA_ENABLE_CUDASIM=1 "
+        "for the simulator); use device='cpu'"
+    ]

@@ -348,3 +348,37 @@ def test_cuda_kernels_match_oracle_under_cudasim():
     errors = json.loads(proc.stdout.strip().splitlines()[-1])
     for lattice, err in errors.items():
         assert err < 1e-12, (lattice, err)
+
+
+def _cuda_gpu_visible() -> bool:
+    """A real CUDA GPU (not the simulator) that numba-cuda can use."""
+    if os.environ.get("NUMBA_ENABLE_CUDASIM") == "1":
+        return False
+    try:
+        from numba import cuda
+
+        return bool(cuda.is_available())
+    except Exception:  # numba-cuda missing or its driver unusable: no GPU to test on
+        return False
+
+
+@pytest.mark.skipif(not _cuda_gpu_visible(), reason="needs a CUDA GPU (benchmarks/gpu/run.sh)")
+@pytest.mark.parametrize("lattice", list(SHAPES))
+@pytest.mark.parametrize("collision", COLLISIONS)
+def test_cuda_kernels_match_numpy_oracle_on_the_gpu(lattice, collision):
+    """On a real GPU: every lattice x collision, each boundary kind, moving solids and forcing,
+    the CUDA kernels against the NumPy oracle after 15 steps in float64 (1e-12, as the CPU
+    kernels), and a batch of 2 copies; float32 to 1e-5."""
+    for config in ("periodic", "channel", "pressure"):
+        for batch in (None, 2):
+            ref, _, _ = _build("numpy", lattice, collision, config, batch=batch)
+            gpu, _, _ = _build("cuda", lattice, collision, config, batch=batch)
+            ref.step(15)
+            gpu.step(15)
+            np.testing.assert_allclose(gpu.f, ref.f, rtol=0, atol=1e-12,
+                                       err_msg=f"{config} batch={batch}")
+        ref, _, _ = _build("numpy", lattice, collision, config, dtype=np.float32)
+        gpu, _, _ = _build("cuda", lattice, collision, config, dtype=np.float32)
+        ref.step(15)
+        gpu.step(15)
+        np.testing.assert_allclose(gpu.f, ref.f, rtol=0, atol=1e-5, err_msg=f"{config} float32")
