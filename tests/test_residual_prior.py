@@ -233,3 +233,27 @@ def test_validation_names_the_field_and_range() -> None:
     assert MethodConfig.from_dict(
         {k: v for k, v in MethodConfig().to_dict().items() if k != "residual_prior_fraction"}
     ).residual_prior_fraction == 0.0
+
+
+def test_second_resolution_change_keeps_the_middle_level() -> None:
+    """On three levels, the second resolution change replaces the prior buffer by the middle
+    level's transitions (its filter and residual stages), whose rows then take the middle
+    level's policy (one filter, one residual module) in the critic's batch."""
+    sac = SACConfig(batch_size=BATCH, hidden_sizes=(16, 16), learning_starts=20,
+                    buffer_size=10_000, seed=3)
+    cfg = MethodConfig(sac=sac, level_steps=(30, 30, 30), filter_steps=20, seed=5,
+                       residual_gate_episodes=0, residual_prior_fraction=0.5)
+    facs = make_toy_ladder((6, 8, 10), max_episode_steps=25)
+    method = make_method("progressive", facs, cfg)
+
+    def cb(ev):
+        return not (type(ev).__name__ == "StepEvent" and ev.kind == "residual" and ev.level == 2)
+
+    method.train(cb)
+    assert method.prior_level == 1 and method.prior_buffer.size == 50  # 20 filter + 30 residual
+    calls = _spy(method)
+    method._update_round(method.stage_plan[method.stage_index])
+    assert calls[0]["levels"] == (1, 1)
+    n = method.prior_rows()
+    assert _rows_in(method.prior_buffer, calls[0]["batch"].obs[-n:],
+                    calls[0]["batch"].actions[-n:]).all()
