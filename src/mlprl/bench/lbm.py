@@ -138,14 +138,10 @@ def run_lbm_bench(device: str = "cpu", repeats: int = 5, quick: bool = False,
     host = describe_host(threads)
     bw_bytes = (64 << 20) if quick else max(256 << 20, 32 * (host["llc_bytes"] or 0))
     if device == "cuda":
-        from numba import cuda
-
-        if not cuda.is_available():
-            raise RuntimeError(
-                "device='cuda' needs a CUDA GPU visible to numba-cuda (or "
-                "NUMBA_ENABLE_CUDASIM=1 for the simulator); use device='cpu'"
-            )
         from mlprl.lbm.kernels_cuda import measure_device_bandwidth_gbs
+        from mlprl.lbm.solver import require_cuda
+
+        require_cuda()
 
         samples = [{"label": "start", "best_gbs": measure_device_bandwidth_gbs(bw_bytes)}]
         probe = None

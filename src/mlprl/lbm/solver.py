@@ -38,6 +38,18 @@ DEVICES = ("numpy", "cpu", "cuda")
 """Back ends of :class:`LBM` (its ``device`` argument)."""
 
 
+def require_cuda() -> None:
+    """Raise RuntimeError (a one-line message for the CLI) unless numba-cuda sees a GPU or runs
+    its simulator."""
+    from numba import cuda
+
+    if not cuda.is_available():
+        raise RuntimeError(
+            "device='cuda' needs a CUDA GPU visible to numba-cuda (or "
+            "NUMBA_ENABLE_CUDASIM=1 for the simulator); use device='cpu'"
+        )
+
+
 class LBM(FaceBoundaries, SolidBodies, BodyForce, ImposedVelocity, StateIO):
     """Lattice Boltzmann solver on a regular grid (lattice units throughout).
 
@@ -159,13 +171,7 @@ class LBM(FaceBoundaries, SolidBodies, BodyForce, ImposedVelocity, StateIO):
         self.node_updates = 0
         self._backend = None
         if device == "cuda":
-            from numba import cuda
-
-            if not cuda.is_available():
-                raise RuntimeError(
-                    "device='cuda' needs a CUDA GPU visible to numba-cuda (or "
-                    "NUMBA_ENABLE_CUDASIM=1 for the simulator); use device='cpu'"
-                )
+            require_cuda()
             from .kernels_cuda import CudaBackend
 
             self._backend = CudaBackend(self)
