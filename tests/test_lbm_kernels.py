@@ -48,6 +48,8 @@ def _faces(config: str, d: int) -> dict:
             "y0": ("wall", {}),
             "y1": ("outflow", {}),
         }
+    if config == "outflow":  # an open box (the fish window's faces): outflow on every face
+        return {face: ("outflow", {}) for face in ("x0", "x1", "y0", "y1", "z0", "z1")[:2 * d]}
     return {}
 
 
@@ -65,6 +67,8 @@ def _build(device, lattice, collision, config, dtype=np.float64, batch=None, see
     grid = np.indices(shape)
     center = np.array(shape) / 2
     mask = sum((grid[a] - center[a]) ** 2 for a in range(d)) < (min(shape) / 5) ** 2
+    if config == "outflow":  # a solid touching the x0 face: clamped outflow sources are solid
+        mask |= (grid[0] == 0) & (grid[1] < 2)
     wall_u = np.zeros((d,) + shape)
     wall_u[0], wall_u[1] = 0.02, -0.01
     sim.set_solid(mask, wall_u)
@@ -77,7 +81,7 @@ def _build(device, lattice, collision, config, dtype=np.float64, batch=None, see
 @pytest.mark.parametrize("collision", COLLISIONS)
 def test_cpu_kernel_matches_numpy_oracle(lattice, collision):
     """Every lattice x collision, each boundary kind and moving solids, with and without force."""
-    for config in ("periodic", "channel", "pressure"):
+    for config in ("periodic", "channel", "pressure", "outflow"):
         ref, mask, center = _build("numpy", lattice, collision, config)
         cpu, _, _ = _build("cpu", lattice, collision, config)
         ref.step(15)
@@ -100,7 +104,7 @@ def test_3d_long_rows_match_numpy_oracle(lattice, shape):
     vector again), a remainder-free and a one-cell row: every boundary kind, moving solids,
     forcing and a batch of 2 against the NumPy oracle, 1e-12 in float64."""
     for collision in ("bgk", "rbgk_smagorinsky"):
-        for config in ("periodic", "channel", "pressure"):
+        for config in ("periodic", "channel", "pressure", "outflow"):
             for batch in (None, 2):
                 ref, _, _ = _build("numpy", lattice, collision, config, batch=batch, shape=shape)
                 cpu, _, _ = _build("cpu", lattice, collision, config, batch=batch, shape=shape)
@@ -125,7 +129,7 @@ def test_streaming_store_rows_match_numpy_oracle(lattice, shape, dtype, atol):
     moving solids, forcing and a batch of 2 against the NumPy oracle. Tolerances as above:
     1e-12 in float64, 1e-5 in float32."""
     for collision in ("bgk", "rbgk_smagorinsky"):
-        for config in ("periodic", "channel", "pressure"):
+        for config in ("periodic", "channel", "pressure", "outflow"):
             for batch in (None, 2):
                 ref, _, _ = _build("numpy", lattice, collision, config, dtype=dtype, batch=batch,
                                    shape=shape)
@@ -382,3 +386,35 @@ def test_cuda_kernels_match_numpy_oracle_on_the_gpu(lattice, collision):
         ref.step(15)
         gpu.step(15)
         np.testing.assert_allclose(gpu.f, ref.f, rtol=0, atol=1e-5, err_msg=f"{config} float32")
+
+
+def test_outflow_side_faces_skip_the_special_node_pass():
+    """On an outflow face across x or y, the row's vector path reads the neighbour row clamped
+    into the domain, which is the outflow rule itself (pull from the source clamped into the
+    domain), so the inner NEAR nodes there need no special-node pass: their rows are flagged
+    ``ROW_ENDS`` (only the z-face end nodes are redone). A solid next to such a node, or a
+    pressure face instead of the outflow one, brings the pass back (``ROW_INNER``). The
+    populations match the oracle either way (``test_cpu_kernel_matches_numpy_oracle``,
+    configuration "outflow")."""
+    from mlprl.lbm.codes import NEAR, ROW_ENDS, ROW_INNER
+
+    def flags(x0_kind, solid_at=None):
+        sim = LBM("D3Q19", (6, 5, 9), tau=0.6, device="cpu")
+        for face in ("x0", "x1", "y0", "y1", "z0", "z1"):
+            sim.set_face(face, x0_kind if face == "x0" else "outflow")
+        if solid_at is not None:
+            mask = np.zeros((6, 5, 9), dtype=bool)
+            mask[solid_at] = True
+            sim.set_solid(mask)
+        sim.step(1)  # flags are refreshed before the step that needs them
+        return sim._ntype[0], sim._rowflag[0]
+
+    ntype, rowflag = flags("outflow")
+    assert (ntype[0, :, 1:-1] == NEAR).all() and (ntype[:, 0, 1:-1] == NEAR).all()
+    assert (rowflag[0, :] == ROW_ENDS).all() and (rowflag[:, 0] == ROW_ENDS).all()
+    assert (rowflag[5, :] == ROW_ENDS).all() and (rowflag[:, 4] == ROW_ENDS).all()
+    _, rowflag = flags("outflow", solid_at=(0, 2, 4))
+    assert rowflag[0, 2] == ROW_INNER and rowflag[0, 3] == ROW_INNER
+    assert rowflag[1, 2] == ROW_INNER and rowflag[0, 4] == ROW_ENDS
+    _, rowflag = flags("pressure")
+    assert (rowflag[0, :] == ROW_INNER).all() and (rowflag[5, 1:4] == ROW_ENDS).all()

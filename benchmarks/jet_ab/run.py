@@ -1,9 +1,10 @@
-"""Interleaved A/B of the jet environment's control step: a base commit against this checkout.
+"""Interleaved A/B of an environment's control step: a base commit against this checkout.
 
     python benchmarks/jet_ab/run.py [--base 4166e3f] [--rounds 3] [--threads 1 2] [--out FILE]
+        [--env jfc|fish] [--ladder cpu]
 
 Makes a git worktree of ``--base`` in a temporary folder, then runs
-``mlprl bench env --env jfc --ladder cpu --json`` alternately from the base's sources and from
+``mlprl bench env --env ENV --ladder LADDER --json`` (default: the jet, ``cpu``) alternately from the base's sources and from
 this checkout's (``PYTHONPATH``), each with its own numba cache, at each thread count
 (``NUMBA_NUM_THREADS``; the bench's solver uses numba's threads), ``--rounds`` times, after one
 untimed warm-up run per side (compilation). Prints, per thread count, the seconds per control
@@ -25,11 +26,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def bench(src: Path, cache: Path, threads: int) -> dict:
+def bench(src: Path, cache: Path, threads: int, env_name: str = "jfc",
+          ladder: str = "cpu") -> dict:
     env = dict(os.environ, PYTHONPATH=str(src), NUMBA_CACHE_DIR=str(cache),
                NUMBA_NUM_THREADS=str(threads), OMP_NUM_THREADS=str(threads))
-    out = subprocess.run([sys.executable, "-m", "mlprl.cli", "bench", "env", "--env", "jfc",
-                          "--ladder", "cpu", "--json"], env=env, check=True,
+    out = subprocess.run([sys.executable, "-m", "mlprl.cli", "bench", "env", "--env", env_name,
+                          "--ladder", ladder, "--json"], env=env, check=True,
                          capture_output=True, text=True).stdout
     data = json.loads(out.strip().splitlines()[-1])
     data["loadavg"] = os.getloadavg()[0]
@@ -48,6 +50,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--env", default="jfc", choices=["jfc", "fish"])
+    ap.add_argument("--ladder", default="cpu")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="jet_ab_"))
     base = tmp / "base"
@@ -55,16 +59,16 @@ def main() -> None:
                     args.base], check=True)
     try:
         sides = {"base": (base / "src", tmp / "cache_base"), "new": (ROOT / "src", tmp / "cache_new")}
-        result: dict = {"base": args.base, "new": subprocess.run(
+        result: dict = {"env": args.env, "ladder": args.ladder, "base": args.base, "new": subprocess.run(
             ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True,
             text=True).stdout.strip(), "threads": {}}
         for src, cache in sides.values():  # warm-up: compile into each side's cache
-            bench(src, cache, 1)
+            bench(src, cache, 1, args.env, args.ladder)
         for t in args.threads:
             runs: dict = {"base": [], "new": []}
             for _ in range(args.rounds):
                 for side, (src, cache) in sides.items():
-                    runs[side].append(bench(src, cache, t))
+                    runs[side].append(bench(src, cache, t, args.env, args.ladder))
             med = {s: [statistics.median(step_s(r)[i] for r in runs[s])
                        for i in range(len(step_s(runs[s][0])))] for s in runs}
             result["threads"][str(t)] = {

@@ -282,20 +282,23 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
     pointers (:func:`mlprl.lbm.stack.row_pointer`: no negative-index wraparound, so plain vector
     loads) and updated by the ``noalias`` function of :func:`row_source`, the ends inline.
 
-    ``inline_boundary`` (default: 2-D lattices only) says how the non-FLUID nodes are updated.
+    ``inline_boundary`` (default True, every lattice) says how the non-FLUID nodes are updated.
     True: by the serial special-node pass :func:`fix_rows_source` (the unrolled boundary gather
     of :func:`_fix_lines`, no call per node), called once per chunk after the chunk's store
-    fence, so that every row streams; the module emits that pass for 2-D lattices. False: rows
-    holding a non-FLUID node stay on the plain path and those nodes go through the node
-    function ``node_<tag>`` (one call per node); 3-D grids have few boundary nodes per row.
-    (The gather once lived inside the parallel kernel, twice: numba's compile time of a
-    parallel kernel grows steeply with its body, about 120 s of CPU per D2Q9 variant then.)
+    fence, so that every row streams. False (kept for comparison; the module does not emit it):
+    rows holding a non-FLUID node stay on the plain path and those nodes go through the node
+    function ``node_<tag>``, one call per node, which pays atomic reference-count updates of
+    its array arguments (about 0.5 us per node: on the fish's 20x60x60 outflow window, 16 % of
+    the nodes, that was two thirds of the step). (The gather once lived inside the parallel
+    kernel, twice: numba's compile time of a parallel kernel grows steeply with its body, about
+    120 s of CPU per D2Q9 variant then; as a separate serial function it adds about 20-30 s of
+    CPU per 3-D variant.)
     """
     if mode not in ("rows", "restrict"):
         raise ValueError(f"mode must be 'rows' or 'restrict', got {mode!r}")
     ptrs = mode == "restrict"
     lat = get_lattice(name)
-    inline = lat.d == 2 if inline_boundary is None else bool(inline_boundary)
+    inline = True if inline_boundary is None else bool(inline_boundary)
     c = lat.c3
     q = lat.q
     tag = f"{name.lower()}_{model}"
@@ -476,7 +479,7 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
     return "\n".join(L) + "\n"
 
 
-def fix_rows_source(name: str, model: str) -> str:
+def fix_rows_source(name: str, model: str, batched: bool | None = None) -> str:
     """Source of the special-node pass of the inline-boundary step kernel, over rows r0 .. r1-1.
 
     The non-FLUID nodes of the rows holding any (row flags ``ROW_ENDS``: ``z = 0`` and
@@ -486,11 +489,20 @@ def fix_rows_source(name: str, model: str) -> str:
     gather (:func:`_fix_lines`, inline: no call per node, which would pay atomic reference-count
     updates of its array arguments) and the cell function. Called once per chunk by the step
     kernel of :func:`kernel_source`.
+
+    ``batched`` (default: 3-D lattices, which have the ``noalias`` row function of
+    :func:`row_source`): the gathered populations of a row's nodes go into a scratch row and
+    all of them collide in one call of that vectorised function, instead of one scalar cell
+    update per node. The row function pulls ``s_i[z - c_iz]``, so node ``j`` of the scratch is
+    stored at ``j + 1 - c_iz`` and computed at ``z = j + 1``: every node sees exactly its own
+    gathered values (same cell function, same formulas as the scalar update).
     """
     lat = get_lattice(name)
     q = lat.q
+    c = lat.c3
     tag = f"{name.lower()}_{model}"
     cell = f"cell_{tag}"
+    batched = lat.d == 3 if batched is None else bool(batched)
     pops = ", ".join(f"v{i}" for i in range(q))
     L = ["@njit(**_ROW_OPTS)",
          f"def fix_rows_{tag}(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,",
@@ -503,15 +515,26 @@ def fix_rows_source(name: str, model: str) -> str:
          "    b_two = prm[P_TWO]",
          "    b_k45 = prm[P_K45]",
          "    b_k15 = prm[P_K15]",
-         "    b_k6 = prm[P_K6]",
-         "    for r in range(r0, r1):",
-         "        b = r // (nx * ny)",
-         "        x = (r // ny) % nx",
-         "        y = r % ny",
-         "        if rowflag[b, x, y] == ROW_PLAIN:",
-         "            continue",
-         "        inner = rowflag[b, x, y] == ROW_INNER"]
+         "    b_k6 = prm[P_K6]"]
+    if batched:
+        # scratch rows: gathered populations (shifted by 1 - c_iz), results, forces, node z's
+        L += ["    sc = np.empty((1, %d, 1, 1, nz + 4), dtype=fo.dtype)" % q,
+              "    oc = np.empty((1, %d, 1, 1, nz + 4), dtype=fo.dtype)" % q,
+              "    gc = np.zeros((1, 3, 1, 1, nz + 4), dtype=fo.dtype)",
+              "    zs = np.empty(nz, dtype=np.int64)"]
+        L += [f"    sp{i} = row_pointer(sc, 0, {i}, 0, 0)" for i in range(q)]
+        L += [f"    op{i} = row_pointer(oc, 0, {i}, 0, 0)" for i in range(q)]
+        L += [f"    gp{a} = row_pointer(gc, 0, {a}, 0, 0)" for a in range(3)]
+    L += ["    for r in range(r0, r1):",
+          "        b = r // (nx * ny)",
+          "        x = (r // ny) % nx",
+          "        y = r % ny",
+          "        if rowflag[b, x, y] == ROW_PLAIN:",
+          "            continue",
+          "        inner = rowflag[b, x, y] == ROW_INNER"]
     L += [f"        d{i} = fn[b, {i}, x, y]" for i in range(q)]
+    if batched:
+        L += ["        kk = 0"]
     # three segments: the first end node, the inner span, the last end node
     L += ["        for seg in range(3):",
           "            za = 0",
@@ -527,8 +550,27 @@ def fix_rows_source(name: str, model: str) -> str:
           "            for z in range(za, zc):",
           "                t = ntype[b, x, y, z]",
           "                if t == FLUID:",
-          "                    continue",
-          "                if t == SOLID:",
+          "                    continue"]
+    if batched:
+        L += ["                if t == SOLID:"]
+        L += [f"                    d{i}[z] = fo[b, {i}, x, y, z]" for i in range(q)]
+        L += ["                    continue"]
+        L += _fix_lines(lat, " " * 16)
+        L += ["                zs[kk] = z"]
+        L += [f"                sp{i}[kk + {1 - int(c[i, 2])}] = v{i}" for i in range(q)]
+        L += ["                if has_force:"]
+        L += [f"                    gp{a}[kk + 1] = force[b, {a}, x, y, z]" for a in range(3)]
+        L += ["                kk += 1"]
+        srcs = ", ".join(f"sp{i}" for i in range(q))
+        outs = ", ".join(f"op{i}" for i in range(q))
+        L += ["        if kk > 0:",
+              f"            row_{tag}({srcs},",
+              f"                {outs}, gp0, gp1, gp2, 1, kk + 1, has_force, k)",
+              "            for j in range(kk):",
+              "                z = zs[j]"]
+        L += [f"                d{i}[z] = op{i}[j + 1]" for i in range(q)]
+        return "\n".join(L) + "\n"
+    L += ["                if t == SOLID:",
           "                    o = (" + ", ".join(f"fo[b, {i}, x, y, z]" for i in range(q)) + ",)",
           "                else:"]
     L += _fix_lines(lat, " " * 20)
@@ -739,8 +781,7 @@ def module_source(mode=_mode) -> str:
             if mode(name) == "restrict":
                 parts.append("\n\n" + row_source(name, model))
             parts.append("\n\n" + stream_row_source(name, model))
-            if get_lattice(name).d == 2:
-                parts.append("\n\n" + fix_rows_source(name, model))
+            parts.append("\n\n" + fix_rows_source(name, model))
             parts.append("\n\n" + kernel_source(name, model, mode(name)))
     table = ["\n\nSTEP_KERNELS = {"]
     for name in LATTICE_NAMES:

@@ -19,10 +19,11 @@ FACE_KINDS = {"periodic": PERIODIC, "wall": WALL, "velocity": VELOCITY, "pressur
 # node types
 FLUID, NEAR, SOLID, UNCOVERED = 0, 1, 2, 3
 
-# row flags (``rowflag[b, x, y]``): every node FLUID; non-FLUID nodes only at the row's two end
-# nodes (``z = 0``, ``nz - 1``: e.g. every row ending on a non-periodic z face), which the CPU
-# step updates inline, so such a row keeps the vector / streaming path; a non-FLUID node inside
-# the row (those nodes on the scalar node path)
+# row flags (``rowflag[b, x, y]``, from ``kernels_cpu.refresh_flags``): the row's vector path
+# updates every node (FLUID nodes, and inner NEAR nodes whose links only cross outflow faces
+# across x or y); a node that needs the CPU step's special-node pass only at the row's two end
+# nodes (``z = 0``, ``nz - 1``: e.g. every row ending on a non-periodic z face); such a node
+# inside the row (the span ``rowspan[b, x, y]``). Every row keeps the vector / streaming path.
 ROW_PLAIN, ROW_ENDS, ROW_INNER = 0, 1, 2
 
 # collision models

@@ -8,16 +8,16 @@ collision (:mod:`mlprl.lbm.codegen` -> :mod:`mlprl.lbm.kernels_generated`); for 
 1. pulls and collides the row, ``f_new[i, x, y, z] = C(f_old[i, x - c_i])``, in one loop over
    ``z`` that LLVM vectorises (source rows wrap on periodic axes, are clamped otherwise; at the
    row ends ``z`` wraps, which is exact for FLUID nodes);
-2. in rows holding a non-plain node (row flags ``ROW_ENDS`` / ``ROW_INNER`` with the span of the
-   inner ones, from :func:`refresh_flags`), redoes every non-FLUID node. 2-D lattices: with the
-   boundary gather generated inline and unrolled per link (:func:`mlprl.lbm.codegen._fix_lines`:
-   the rules of :func:`fix_node`, links whose source is solid or outside a non-periodic face get
-   the boundary rule of :mod:`mlprl.lbm.cell`), then the same cell function: a streaming row's
-   end nodes through its end-node slots, the inner ones after the chunk's store fence, so every
-   row streams. 3-D lattices (whose unrolled gather would multiply their compile time): such
-   rows take the plain path and their non-FLUID nodes the node function (:func:`gather_node` or
-   :func:`fix_node`, the per-node form of the same rules, also the CUDA kernels' node function),
-   then the cell function;
+2. in rows holding a node the vector path does not update exactly (row flags ``ROW_ENDS`` /
+   ``ROW_INNER`` with the span of the inner ones, from :func:`refresh_flags`; inner NEAR nodes
+   that only cross outflow faces across x or y are exact, :func:`_row_path_exact`), redoes those
+   nodes in a serial pass per chunk of rows, after the chunk's store fence (so every row
+   streams): the boundary gather generated inline and unrolled per link
+   (:func:`mlprl.lbm.codegen._fix_lines`: the rules of :func:`fix_node`, links whose source is
+   solid or outside a non-periodic face get the boundary rule of :mod:`mlprl.lbm.cell`), then the
+   same cell function (3-D lattices: the row's gathered nodes together, through the vectorised
+   row function). :func:`gather_node` and :func:`fix_node` are the per-node form of the same
+   rules, the CUDA kernels' node function;
 3. leaves solid nodes' populations unchanged (they are never read by fluid nodes).
 
 The same link rules are written, vectorised, in :mod:`mlprl.lbm.reference` (the test oracle) and,
@@ -35,6 +35,7 @@ from .cell import anti_bounce_back, feq_scalar, moving_bounce_back
 from .codes import (
     FLUID,
     NEAR,
+    OUTFLOW,
     P_K3,
     P_K6,
     P_K15,
@@ -333,6 +334,40 @@ def _wrap(s, n, periodic):
     return s
 
 
+@njit(inline="always", cache=True, error_model="numpy")
+def _row_path_exact(ntype, b, x, y, z, face_kind, ci, px, py):
+    """True when the row's vector path computes NEAR node (b, x, y, z) exactly as the boundary
+    rules do, so that the special-node pass may skip it: the node lies inside its row
+    (``0 < z < nz - 1``), and every link either pulls from a non-SOLID node inside the domain
+    or leaves it only through OUTFLOW faces across x or y, whose rule (pull from the source
+    clamped into the domain) is the vector path's clamped neighbour row, and the clamped source
+    is not SOLID. (A solid source, or a wall, velocity or pressure face crossed, needs the
+    node's own rule.)"""
+    nb, nx, ny, nz = ntype.shape
+    if z <= 0 or z >= nz - 1:
+        return False
+    for i in range(1, ci.shape[0]):
+        sx = x - ci[i, 0]
+        sy = y - ci[i, 1]
+        if sx < 0 or sx >= nx:
+            if px:
+                sx = sx + nx if sx < 0 else sx - nx
+            elif face_kind[0 if sx < 0 else 1] != OUTFLOW:
+                return False
+            else:
+                sx = 0 if sx < 0 else nx - 1
+        if sy < 0 or sy >= ny:
+            if py:
+                sy = sy + ny if sy < 0 else sy - ny
+            elif face_kind[2 if sy < 0 else 3] != OUTFLOW:
+                return False
+            else:
+                sy = 0 if sy < 0 else ny - 1
+        if ntype[b, sx, sy, z - ci[i, 2]] == SOLID:
+            return False
+    return True
+
+
 @njit(**_OPTS)
 def update_solid_region(f, ntype, usolid, mask, wall_u, ox, oy, oz, face_kind, ci, cf, w, prm):
     """Write a new solid mask into the region starting at (ox, oy, oz) and refill uncovered nodes.
@@ -418,12 +453,14 @@ def update_solid_region(f, ntype, usolid, mask, wall_u, ox, oy, oz, face_kind, c
 @njit(**_OPTS)
 def refresh_flags(ntype, rowflag, rowspan, x0, x1, y0, y1, z0, z1, face_kind, ci):
     """Recompute NEAR flags of the non-solid nodes in the box [x0,x1) x [y0,y1) x [z0,z1) and
-    the row flags of its rows (:data:`~mlprl.lbm.codes.ROW_PLAIN`: every node FLUID;
-    :data:`~mlprl.lbm.codes.ROW_ENDS`: non-FLUID nodes only at ``z = 0`` or ``nz - 1``;
-    :data:`~mlprl.lbm.codes.ROW_INNER`: a non-FLUID node inside the row) and their spans
-    ``rowspan[b, x, y] = (lo, hi)``: the inner non-FLUID nodes lie in ``lo <= z < hi``
-    (``(1, 1)`` when there are none). A node is NEAR when one of its links has a solid source or leaves
-    the domain through a non-periodic face. Box bounds may extend one node outside the domain
+    the row flags of its rows (:data:`~mlprl.lbm.codes.ROW_PLAIN`: the row's vector path
+    updates every node; :data:`~mlprl.lbm.codes.ROW_ENDS`: only a node at ``z = 0`` or
+    ``nz - 1`` needs the special-node pass; :data:`~mlprl.lbm.codes.ROW_INNER`: a node inside the
+    row does) and their spans ``rowspan[b, x, y] = (lo, hi)``: the inner nodes that need the
+    pass lie in ``lo <= z < hi`` (``(1, 1)`` when there are none). A node is NEAR when one of
+    its links has a solid source or leaves the domain through a non-periodic face; an inner NEAR
+    node whose links only cross OUTFLOW faces across x or y (no solid source) needs no pass
+    (:func:`_row_path_exact`), which spares the whole side faces of an outflow box. Box bounds may extend one node outside the domain
     (wrapped on periodic axes, skipped otherwise)."""
     nb, nx, ny, nz = ntype.shape
     q = ci.shape[0]
@@ -458,13 +495,17 @@ def refresh_flags(ntype, rowflag, rowspan, x0, x1, y0, y1, z0, z1, face_kind, ci
                 lo = 1
                 hi = 1
                 for z in range(1, nz - 1):
-                    if ntype[b, x, y, z] != FLUID:
+                    t = ntype[b, x, y, z]
+                    if t != FLUID and not (t == NEAR and _row_path_exact(
+                            ntype, b, x, y, z, face_kind, ci, px, py)):
                         flag = ROW_INNER
                         lo = z
                         break
                 if flag == ROW_INNER:
                     for z in range(nz - 2, lo - 1, -1):
-                        if ntype[b, x, y, z] != FLUID:
+                        t = ntype[b, x, y, z]
+                        if t != FLUID and not (t == NEAR and _row_path_exact(
+                                ntype, b, x, y, z, face_kind, ci, px, py)):
                             hi = z + 1
                             break
                 rowflag[b, x, y] = flag

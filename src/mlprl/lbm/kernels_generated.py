@@ -2852,6 +2852,1004 @@ def stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
         stream_line(d18, zl, buf, 576 + so)
 
 
+@njit(**_ROW_OPTS)
+def fix_rows_d3q19_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d3q19_bgk, rows r0 .. r1 - 1 (generated)."""
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    b_one = prm[P_ONE]
+    b_two = prm[P_TWO]
+    b_k45 = prm[P_K45]
+    b_k15 = prm[P_K15]
+    b_k6 = prm[P_K6]
+    sc = np.empty((1, 19, 1, 1, nz + 4), dtype=fo.dtype)
+    oc = np.empty((1, 19, 1, 1, nz + 4), dtype=fo.dtype)
+    gc = np.zeros((1, 3, 1, 1, nz + 4), dtype=fo.dtype)
+    zs = np.empty(nz, dtype=np.int64)
+    sp0 = row_pointer(sc, 0, 0, 0, 0)
+    sp1 = row_pointer(sc, 0, 1, 0, 0)
+    sp2 = row_pointer(sc, 0, 2, 0, 0)
+    sp3 = row_pointer(sc, 0, 3, 0, 0)
+    sp4 = row_pointer(sc, 0, 4, 0, 0)
+    sp5 = row_pointer(sc, 0, 5, 0, 0)
+    sp6 = row_pointer(sc, 0, 6, 0, 0)
+    sp7 = row_pointer(sc, 0, 7, 0, 0)
+    sp8 = row_pointer(sc, 0, 8, 0, 0)
+    sp9 = row_pointer(sc, 0, 9, 0, 0)
+    sp10 = row_pointer(sc, 0, 10, 0, 0)
+    sp11 = row_pointer(sc, 0, 11, 0, 0)
+    sp12 = row_pointer(sc, 0, 12, 0, 0)
+    sp13 = row_pointer(sc, 0, 13, 0, 0)
+    sp14 = row_pointer(sc, 0, 14, 0, 0)
+    sp15 = row_pointer(sc, 0, 15, 0, 0)
+    sp16 = row_pointer(sc, 0, 16, 0, 0)
+    sp17 = row_pointer(sc, 0, 17, 0, 0)
+    sp18 = row_pointer(sc, 0, 18, 0, 0)
+    op0 = row_pointer(oc, 0, 0, 0, 0)
+    op1 = row_pointer(oc, 0, 1, 0, 0)
+    op2 = row_pointer(oc, 0, 2, 0, 0)
+    op3 = row_pointer(oc, 0, 3, 0, 0)
+    op4 = row_pointer(oc, 0, 4, 0, 0)
+    op5 = row_pointer(oc, 0, 5, 0, 0)
+    op6 = row_pointer(oc, 0, 6, 0, 0)
+    op7 = row_pointer(oc, 0, 7, 0, 0)
+    op8 = row_pointer(oc, 0, 8, 0, 0)
+    op9 = row_pointer(oc, 0, 9, 0, 0)
+    op10 = row_pointer(oc, 0, 10, 0, 0)
+    op11 = row_pointer(oc, 0, 11, 0, 0)
+    op12 = row_pointer(oc, 0, 12, 0, 0)
+    op13 = row_pointer(oc, 0, 13, 0, 0)
+    op14 = row_pointer(oc, 0, 14, 0, 0)
+    op15 = row_pointer(oc, 0, 15, 0, 0)
+    op16 = row_pointer(oc, 0, 16, 0, 0)
+    op17 = row_pointer(oc, 0, 17, 0, 0)
+    op18 = row_pointer(oc, 0, 18, 0, 0)
+    gp0 = row_pointer(gc, 0, 0, 0, 0)
+    gp1 = row_pointer(gc, 0, 1, 0, 0)
+    gp2 = row_pointer(gc, 0, 2, 0, 0)
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        d9 = fn[b, 9, x, y]
+        d10 = fn[b, 10, x, y]
+        d11 = fn[b, 11, x, y]
+        d12 = fn[b, 12, x, y]
+        d13 = fn[b, 13, x, y]
+        d14 = fn[b, 14, x, y]
+        d15 = fn[b, 15, x, y]
+        d16 = fn[b, 16, x, y]
+        d17 = fn[b, 17, x, y]
+        d18 = fn[b, 18, x, y]
+        kk = 0
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
+                    continue
+                if t == SOLID:
+                    d0[z] = fo[b, 0, x, y, z]
+                    d1[z] = fo[b, 1, x, y, z]
+                    d2[z] = fo[b, 2, x, y, z]
+                    d3[z] = fo[b, 3, x, y, z]
+                    d4[z] = fo[b, 4, x, y, z]
+                    d5[z] = fo[b, 5, x, y, z]
+                    d6[z] = fo[b, 6, x, y, z]
+                    d7[z] = fo[b, 7, x, y, z]
+                    d8[z] = fo[b, 8, x, y, z]
+                    d9[z] = fo[b, 9, x, y, z]
+                    d10[z] = fo[b, 10, x, y, z]
+                    d11[z] = fo[b, 11, x, y, z]
+                    d12[z] = fo[b, 12, x, y, z]
+                    d13[z] = fo[b, 13, x, y, z]
+                    d14[z] = fo[b, 14, x, y, z]
+                    d15[z] = fo[b, 15, x, y, z]
+                    d16[z] = fo[b, 16, x, y, z]
+                    d17[z] = fo[b, 17, x, y, z]
+                    d18[z] = fo[b, 18, x, y, z]
+                    continue
+                h0 = fo[b, 0, x, y, z]
+                h1 = fo[b, 1, x, y, z]
+                h2 = fo[b, 2, x, y, z]
+                h3 = fo[b, 3, x, y, z]
+                h4 = fo[b, 4, x, y, z]
+                h5 = fo[b, 5, x, y, z]
+                h6 = fo[b, 6, x, y, z]
+                h7 = fo[b, 7, x, y, z]
+                h8 = fo[b, 8, x, y, z]
+                h9 = fo[b, 9, x, y, z]
+                h10 = fo[b, 10, x, y, z]
+                h11 = fo[b, 11, x, y, z]
+                h12 = fo[b, 12, x, y, z]
+                h13 = fo[b, 13, x, y, z]
+                h14 = fo[b, 14, x, y, z]
+                h15 = fo[b, 15, x, y, z]
+                h16 = fo[b, 16, x, y, z]
+                h17 = fo[b, 17, x, y, z]
+                h18 = fo[b, 18, x, y, z]
+                hzero = h0 - h0
+                nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18
+                nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18
+                nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18
+                nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17
+                nux = nm0 / nrho
+                nuy = nm1 / nrho
+                nuz = nm2 / nrho
+                nusq = nux * nux + nuy * nuy + nuz * nuz
+                v0 = h0
+                # link 1: c = (1, 0, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z
+                done = False
+                v1 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z]
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v1 = fo[b, 1, sx, sy, sz]
+                # link 2: c = (0, 1, 0)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v2 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z]
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v2 = fo[b, 2, sx, sy, sz]
+                # link 3: c = (0, 0, 1)
+                sx = x
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v3 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 2, x, y]
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v3 = fo[b, 3, sx, sy, sz]
+                # link 4: c = (0, 0, -1)
+                sx = x
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v4 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 2, x, y]
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v4 = fo[b, 4, sx, sy, sz]
+                # link 5: c = (0, -1, 0)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v5 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z]
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v5 = fo[b, 5, sx, sy, sz]
+                # link 6: c = (-1, 0, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z
+                done = False
+                v6 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z]
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                -nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v6 = fo[b, 6, sx, sy, sz]
+                # link 7: c = (1, 1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v7 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v7 = fo[b, 7, sx, sy, sz]
+                # link 8: c = (1, 0, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v8 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v8 = fo[b, 8, sx, sy, sz]
+                # link 9: c = (1, 0, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v9 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v9 = fo[b, 9, sx, sy, sz]
+                # link 10: c = (1, -1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v10 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v10 = fo[b, 10, sx, sy, sz]
+                # link 11: c = (0, 1, 1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v11 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v11 = fo[b, 11, sx, sy, sz]
+                # link 12: c = (0, 1, -1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v12 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v12 = fo[b, 12, sx, sy, sz]
+                # link 13: c = (0, -1, 1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v13 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v13 = fo[b, 13, sx, sy, sz]
+                # link 14: c = (0, -1, -1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v14 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v14 = fo[b, 14, sx, sy, sz]
+                # link 15: c = (-1, 1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v15 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v15 = fo[b, 15, sx, sy, sz]
+                # link 16: c = (-1, 0, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v16 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v16 = fo[b, 16, sx, sy, sz]
+                # link 17: c = (-1, 0, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v17 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v17 = fo[b, 17, sx, sy, sz]
+                # link 18: c = (-1, -1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v18 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v18 = fo[b, 18, sx, sy, sz]
+                zs[kk] = z
+                sp0[kk + 1] = v0
+                sp1[kk + 1] = v1
+                sp2[kk + 1] = v2
+                sp3[kk + 0] = v3
+                sp4[kk + 2] = v4
+                sp5[kk + 1] = v5
+                sp6[kk + 1] = v6
+                sp7[kk + 1] = v7
+                sp8[kk + 0] = v8
+                sp9[kk + 2] = v9
+                sp10[kk + 1] = v10
+                sp11[kk + 0] = v11
+                sp12[kk + 2] = v12
+                sp13[kk + 0] = v13
+                sp14[kk + 2] = v14
+                sp15[kk + 1] = v15
+                sp16[kk + 0] = v16
+                sp17[kk + 2] = v17
+                sp18[kk + 1] = v18
+                if has_force:
+                    gp0[kk + 1] = force[b, 0, x, y, z]
+                    gp1[kk + 1] = force[b, 1, x, y, z]
+                    gp2[kk + 1] = force[b, 2, x, y, z]
+                kk += 1
+        if kk > 0:
+            row_d3q19_bgk(sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp9, sp10, sp11, sp12, sp13, sp14, sp15, sp16, sp17, sp18,
+                op0, op1, op2, op3, op4, op5, op6, op7, op8, op9, op10, op11, op12, op13, op14, op15, op16, op17, op18, gp0, gp1, gp2, 1, kk + 1, has_force, k)
+            for j in range(kk):
+                z = zs[j]
+                d0[z] = op0[j + 1]
+                d1[z] = op1[j + 1]
+                d2[z] = op2[j + 1]
+                d3[z] = op3[j + 1]
+                d4[z] = op4[j + 1]
+                d5[z] = op5[j + 1]
+                d6[z] = op6[j + 1]
+                d7[z] = op7[j + 1]
+                d8[z] = op8[j + 1]
+                d9[z] = op9[j + 1]
+                d10[z] = op10[j + 1]
+                d11[z] = op11[j + 1]
+                d12[z] = op12[j + 1]
+                d13[z] = op13[j + 1]
+                d14[z] = op14[j + 1]
+                d15[z] = op15[j + 1]
+                d16[z] = op16[j + 1]
+                d17[z] = op17[j + 1]
+                d18[z] = op18[j + 1]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
@@ -2874,7 +3872,6 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
     evs = np.empty((nchunks, 64), dtype=fo.dtype)
     lbs = np.empty((nchunks, 608), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((19, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
@@ -2900,7 +3897,7 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt and not special
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -3009,14 +4006,10 @@ def step_d3q19_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
             if stream:
                 stream_d3q19_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
-            if special:
-                for z in range(nz):
-                    if ntype[b, x, y, z] != FLUID:
-                        node_d3q19_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind,
-                                   fu_x, fu_y, fu_z, face_rho, force, has_force, ci, cf,
-                                   w, opp, prm, k, px, py, pz)
         if nt:
             store_fence()
+        fix_rows_d3q19_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -3475,6 +4468,1004 @@ def stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
         stream_line(d18, zl, buf, 576 + so)
 
 
+@njit(**_ROW_OPTS)
+def fix_rows_d3q19_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d3q19_trt, rows r0 .. r1 - 1 (generated)."""
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    b_one = prm[P_ONE]
+    b_two = prm[P_TWO]
+    b_k45 = prm[P_K45]
+    b_k15 = prm[P_K15]
+    b_k6 = prm[P_K6]
+    sc = np.empty((1, 19, 1, 1, nz + 4), dtype=fo.dtype)
+    oc = np.empty((1, 19, 1, 1, nz + 4), dtype=fo.dtype)
+    gc = np.zeros((1, 3, 1, 1, nz + 4), dtype=fo.dtype)
+    zs = np.empty(nz, dtype=np.int64)
+    sp0 = row_pointer(sc, 0, 0, 0, 0)
+    sp1 = row_pointer(sc, 0, 1, 0, 0)
+    sp2 = row_pointer(sc, 0, 2, 0, 0)
+    sp3 = row_pointer(sc, 0, 3, 0, 0)
+    sp4 = row_pointer(sc, 0, 4, 0, 0)
+    sp5 = row_pointer(sc, 0, 5, 0, 0)
+    sp6 = row_pointer(sc, 0, 6, 0, 0)
+    sp7 = row_pointer(sc, 0, 7, 0, 0)
+    sp8 = row_pointer(sc, 0, 8, 0, 0)
+    sp9 = row_pointer(sc, 0, 9, 0, 0)
+    sp10 = row_pointer(sc, 0, 10, 0, 0)
+    sp11 = row_pointer(sc, 0, 11, 0, 0)
+    sp12 = row_pointer(sc, 0, 12, 0, 0)
+    sp13 = row_pointer(sc, 0, 13, 0, 0)
+    sp14 = row_pointer(sc, 0, 14, 0, 0)
+    sp15 = row_pointer(sc, 0, 15, 0, 0)
+    sp16 = row_pointer(sc, 0, 16, 0, 0)
+    sp17 = row_pointer(sc, 0, 17, 0, 0)
+    sp18 = row_pointer(sc, 0, 18, 0, 0)
+    op0 = row_pointer(oc, 0, 0, 0, 0)
+    op1 = row_pointer(oc, 0, 1, 0, 0)
+    op2 = row_pointer(oc, 0, 2, 0, 0)
+    op3 = row_pointer(oc, 0, 3, 0, 0)
+    op4 = row_pointer(oc, 0, 4, 0, 0)
+    op5 = row_pointer(oc, 0, 5, 0, 0)
+    op6 = row_pointer(oc, 0, 6, 0, 0)
+    op7 = row_pointer(oc, 0, 7, 0, 0)
+    op8 = row_pointer(oc, 0, 8, 0, 0)
+    op9 = row_pointer(oc, 0, 9, 0, 0)
+    op10 = row_pointer(oc, 0, 10, 0, 0)
+    op11 = row_pointer(oc, 0, 11, 0, 0)
+    op12 = row_pointer(oc, 0, 12, 0, 0)
+    op13 = row_pointer(oc, 0, 13, 0, 0)
+    op14 = row_pointer(oc, 0, 14, 0, 0)
+    op15 = row_pointer(oc, 0, 15, 0, 0)
+    op16 = row_pointer(oc, 0, 16, 0, 0)
+    op17 = row_pointer(oc, 0, 17, 0, 0)
+    op18 = row_pointer(oc, 0, 18, 0, 0)
+    gp0 = row_pointer(gc, 0, 0, 0, 0)
+    gp1 = row_pointer(gc, 0, 1, 0, 0)
+    gp2 = row_pointer(gc, 0, 2, 0, 0)
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        d9 = fn[b, 9, x, y]
+        d10 = fn[b, 10, x, y]
+        d11 = fn[b, 11, x, y]
+        d12 = fn[b, 12, x, y]
+        d13 = fn[b, 13, x, y]
+        d14 = fn[b, 14, x, y]
+        d15 = fn[b, 15, x, y]
+        d16 = fn[b, 16, x, y]
+        d17 = fn[b, 17, x, y]
+        d18 = fn[b, 18, x, y]
+        kk = 0
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
+                    continue
+                if t == SOLID:
+                    d0[z] = fo[b, 0, x, y, z]
+                    d1[z] = fo[b, 1, x, y, z]
+                    d2[z] = fo[b, 2, x, y, z]
+                    d3[z] = fo[b, 3, x, y, z]
+                    d4[z] = fo[b, 4, x, y, z]
+                    d5[z] = fo[b, 5, x, y, z]
+                    d6[z] = fo[b, 6, x, y, z]
+                    d7[z] = fo[b, 7, x, y, z]
+                    d8[z] = fo[b, 8, x, y, z]
+                    d9[z] = fo[b, 9, x, y, z]
+                    d10[z] = fo[b, 10, x, y, z]
+                    d11[z] = fo[b, 11, x, y, z]
+                    d12[z] = fo[b, 12, x, y, z]
+                    d13[z] = fo[b, 13, x, y, z]
+                    d14[z] = fo[b, 14, x, y, z]
+                    d15[z] = fo[b, 15, x, y, z]
+                    d16[z] = fo[b, 16, x, y, z]
+                    d17[z] = fo[b, 17, x, y, z]
+                    d18[z] = fo[b, 18, x, y, z]
+                    continue
+                h0 = fo[b, 0, x, y, z]
+                h1 = fo[b, 1, x, y, z]
+                h2 = fo[b, 2, x, y, z]
+                h3 = fo[b, 3, x, y, z]
+                h4 = fo[b, 4, x, y, z]
+                h5 = fo[b, 5, x, y, z]
+                h6 = fo[b, 6, x, y, z]
+                h7 = fo[b, 7, x, y, z]
+                h8 = fo[b, 8, x, y, z]
+                h9 = fo[b, 9, x, y, z]
+                h10 = fo[b, 10, x, y, z]
+                h11 = fo[b, 11, x, y, z]
+                h12 = fo[b, 12, x, y, z]
+                h13 = fo[b, 13, x, y, z]
+                h14 = fo[b, 14, x, y, z]
+                h15 = fo[b, 15, x, y, z]
+                h16 = fo[b, 16, x, y, z]
+                h17 = fo[b, 17, x, y, z]
+                h18 = fo[b, 18, x, y, z]
+                hzero = h0 - h0
+                nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18
+                nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18
+                nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18
+                nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17
+                nux = nm0 / nrho
+                nuy = nm1 / nrho
+                nuz = nm2 / nrho
+                nusq = nux * nux + nuy * nuy + nuz * nuz
+                v0 = h0
+                # link 1: c = (1, 0, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z
+                done = False
+                v1 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z]
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v1 = fo[b, 1, sx, sy, sz]
+                # link 2: c = (0, 1, 0)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v2 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z]
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v2 = fo[b, 2, sx, sy, sz]
+                # link 3: c = (0, 0, 1)
+                sx = x
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v3 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 2, x, y]
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v3 = fo[b, 3, sx, sy, sz]
+                # link 4: c = (0, 0, -1)
+                sx = x
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v4 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 2, x, y]
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v4 = fo[b, 4, sx, sy, sz]
+                # link 5: c = (0, -1, 0)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v5 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z]
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v5 = fo[b, 5, sx, sy, sz]
+                # link 6: c = (-1, 0, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z
+                done = False
+                v6 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z]
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                -nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v6 = fo[b, 6, sx, sy, sz]
+                # link 7: c = (1, 1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v7 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v7 = fo[b, 7, sx, sy, sz]
+                # link 8: c = (1, 0, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v8 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v8 = fo[b, 8, sx, sy, sz]
+                # link 9: c = (1, 0, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v9 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v9 = fo[b, 9, sx, sy, sz]
+                # link 10: c = (1, -1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v10 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v10 = fo[b, 10, sx, sy, sz]
+                # link 11: c = (0, 1, 1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v11 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v11 = fo[b, 11, sx, sy, sz]
+                # link 12: c = (0, 1, -1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v12 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v12 = fo[b, 12, sx, sy, sz]
+                # link 13: c = (0, -1, 1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v13 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v13 = fo[b, 13, sx, sy, sz]
+                # link 14: c = (0, -1, -1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v14 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v14 = fo[b, 14, sx, sy, sz]
+                # link 15: c = (-1, 1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v15 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v15 = fo[b, 15, sx, sy, sz]
+                # link 16: c = (-1, 0, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v16 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v16 = fo[b, 16, sx, sy, sz]
+                # link 17: c = (-1, 0, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v17 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v17 = fo[b, 17, sx, sy, sz]
+                # link 18: c = (-1, -1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v18 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v18 = fo[b, 18, sx, sy, sz]
+                zs[kk] = z
+                sp0[kk + 1] = v0
+                sp1[kk + 1] = v1
+                sp2[kk + 1] = v2
+                sp3[kk + 0] = v3
+                sp4[kk + 2] = v4
+                sp5[kk + 1] = v5
+                sp6[kk + 1] = v6
+                sp7[kk + 1] = v7
+                sp8[kk + 0] = v8
+                sp9[kk + 2] = v9
+                sp10[kk + 1] = v10
+                sp11[kk + 0] = v11
+                sp12[kk + 2] = v12
+                sp13[kk + 0] = v13
+                sp14[kk + 2] = v14
+                sp15[kk + 1] = v15
+                sp16[kk + 0] = v16
+                sp17[kk + 2] = v17
+                sp18[kk + 1] = v18
+                if has_force:
+                    gp0[kk + 1] = force[b, 0, x, y, z]
+                    gp1[kk + 1] = force[b, 1, x, y, z]
+                    gp2[kk + 1] = force[b, 2, x, y, z]
+                kk += 1
+        if kk > 0:
+            row_d3q19_trt(sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp9, sp10, sp11, sp12, sp13, sp14, sp15, sp16, sp17, sp18,
+                op0, op1, op2, op3, op4, op5, op6, op7, op8, op9, op10, op11, op12, op13, op14, op15, op16, op17, op18, gp0, gp1, gp2, 1, kk + 1, has_force, k)
+            for j in range(kk):
+                z = zs[j]
+                d0[z] = op0[j + 1]
+                d1[z] = op1[j + 1]
+                d2[z] = op2[j + 1]
+                d3[z] = op3[j + 1]
+                d4[z] = op4[j + 1]
+                d5[z] = op5[j + 1]
+                d6[z] = op6[j + 1]
+                d7[z] = op7[j + 1]
+                d8[z] = op8[j + 1]
+                d9[z] = op9[j + 1]
+                d10[z] = op10[j + 1]
+                d11[z] = op11[j + 1]
+                d12[z] = op12[j + 1]
+                d13[z] = op13[j + 1]
+                d14[z] = op14[j + 1]
+                d15[z] = op15[j + 1]
+                d16[z] = op16[j + 1]
+                d17[z] = op17[j + 1]
+                d18[z] = op18[j + 1]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
@@ -3497,7 +5488,6 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
     evs = np.empty((nchunks, 64), dtype=fo.dtype)
     lbs = np.empty((nchunks, 608), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((19, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
@@ -3523,7 +5513,7 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt and not special
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -3632,14 +5622,10 @@ def step_d3q19_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
             if stream:
                 stream_d3q19_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
-            if special:
-                for z in range(nz):
-                    if ntype[b, x, y, z] != FLUID:
-                        node_d3q19_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind,
-                                   fu_x, fu_y, fu_z, face_rho, force, has_force, ci, cf,
-                                   w, opp, prm, k, px, py, pz)
         if nt:
             store_fence()
+        fix_rows_d3q19_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -4063,6 +6049,1004 @@ def stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s
         stream_line(d18, zl, buf, 576 + so)
 
 
+@njit(**_ROW_OPTS)
+def fix_rows_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d3q19_rbgk_smagorinsky, rows r0 .. r1 - 1 (generated)."""
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    b_one = prm[P_ONE]
+    b_two = prm[P_TWO]
+    b_k45 = prm[P_K45]
+    b_k15 = prm[P_K15]
+    b_k6 = prm[P_K6]
+    sc = np.empty((1, 19, 1, 1, nz + 4), dtype=fo.dtype)
+    oc = np.empty((1, 19, 1, 1, nz + 4), dtype=fo.dtype)
+    gc = np.zeros((1, 3, 1, 1, nz + 4), dtype=fo.dtype)
+    zs = np.empty(nz, dtype=np.int64)
+    sp0 = row_pointer(sc, 0, 0, 0, 0)
+    sp1 = row_pointer(sc, 0, 1, 0, 0)
+    sp2 = row_pointer(sc, 0, 2, 0, 0)
+    sp3 = row_pointer(sc, 0, 3, 0, 0)
+    sp4 = row_pointer(sc, 0, 4, 0, 0)
+    sp5 = row_pointer(sc, 0, 5, 0, 0)
+    sp6 = row_pointer(sc, 0, 6, 0, 0)
+    sp7 = row_pointer(sc, 0, 7, 0, 0)
+    sp8 = row_pointer(sc, 0, 8, 0, 0)
+    sp9 = row_pointer(sc, 0, 9, 0, 0)
+    sp10 = row_pointer(sc, 0, 10, 0, 0)
+    sp11 = row_pointer(sc, 0, 11, 0, 0)
+    sp12 = row_pointer(sc, 0, 12, 0, 0)
+    sp13 = row_pointer(sc, 0, 13, 0, 0)
+    sp14 = row_pointer(sc, 0, 14, 0, 0)
+    sp15 = row_pointer(sc, 0, 15, 0, 0)
+    sp16 = row_pointer(sc, 0, 16, 0, 0)
+    sp17 = row_pointer(sc, 0, 17, 0, 0)
+    sp18 = row_pointer(sc, 0, 18, 0, 0)
+    op0 = row_pointer(oc, 0, 0, 0, 0)
+    op1 = row_pointer(oc, 0, 1, 0, 0)
+    op2 = row_pointer(oc, 0, 2, 0, 0)
+    op3 = row_pointer(oc, 0, 3, 0, 0)
+    op4 = row_pointer(oc, 0, 4, 0, 0)
+    op5 = row_pointer(oc, 0, 5, 0, 0)
+    op6 = row_pointer(oc, 0, 6, 0, 0)
+    op7 = row_pointer(oc, 0, 7, 0, 0)
+    op8 = row_pointer(oc, 0, 8, 0, 0)
+    op9 = row_pointer(oc, 0, 9, 0, 0)
+    op10 = row_pointer(oc, 0, 10, 0, 0)
+    op11 = row_pointer(oc, 0, 11, 0, 0)
+    op12 = row_pointer(oc, 0, 12, 0, 0)
+    op13 = row_pointer(oc, 0, 13, 0, 0)
+    op14 = row_pointer(oc, 0, 14, 0, 0)
+    op15 = row_pointer(oc, 0, 15, 0, 0)
+    op16 = row_pointer(oc, 0, 16, 0, 0)
+    op17 = row_pointer(oc, 0, 17, 0, 0)
+    op18 = row_pointer(oc, 0, 18, 0, 0)
+    gp0 = row_pointer(gc, 0, 0, 0, 0)
+    gp1 = row_pointer(gc, 0, 1, 0, 0)
+    gp2 = row_pointer(gc, 0, 2, 0, 0)
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        d9 = fn[b, 9, x, y]
+        d10 = fn[b, 10, x, y]
+        d11 = fn[b, 11, x, y]
+        d12 = fn[b, 12, x, y]
+        d13 = fn[b, 13, x, y]
+        d14 = fn[b, 14, x, y]
+        d15 = fn[b, 15, x, y]
+        d16 = fn[b, 16, x, y]
+        d17 = fn[b, 17, x, y]
+        d18 = fn[b, 18, x, y]
+        kk = 0
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
+                    continue
+                if t == SOLID:
+                    d0[z] = fo[b, 0, x, y, z]
+                    d1[z] = fo[b, 1, x, y, z]
+                    d2[z] = fo[b, 2, x, y, z]
+                    d3[z] = fo[b, 3, x, y, z]
+                    d4[z] = fo[b, 4, x, y, z]
+                    d5[z] = fo[b, 5, x, y, z]
+                    d6[z] = fo[b, 6, x, y, z]
+                    d7[z] = fo[b, 7, x, y, z]
+                    d8[z] = fo[b, 8, x, y, z]
+                    d9[z] = fo[b, 9, x, y, z]
+                    d10[z] = fo[b, 10, x, y, z]
+                    d11[z] = fo[b, 11, x, y, z]
+                    d12[z] = fo[b, 12, x, y, z]
+                    d13[z] = fo[b, 13, x, y, z]
+                    d14[z] = fo[b, 14, x, y, z]
+                    d15[z] = fo[b, 15, x, y, z]
+                    d16[z] = fo[b, 16, x, y, z]
+                    d17[z] = fo[b, 17, x, y, z]
+                    d18[z] = fo[b, 18, x, y, z]
+                    continue
+                h0 = fo[b, 0, x, y, z]
+                h1 = fo[b, 1, x, y, z]
+                h2 = fo[b, 2, x, y, z]
+                h3 = fo[b, 3, x, y, z]
+                h4 = fo[b, 4, x, y, z]
+                h5 = fo[b, 5, x, y, z]
+                h6 = fo[b, 6, x, y, z]
+                h7 = fo[b, 7, x, y, z]
+                h8 = fo[b, 8, x, y, z]
+                h9 = fo[b, 9, x, y, z]
+                h10 = fo[b, 10, x, y, z]
+                h11 = fo[b, 11, x, y, z]
+                h12 = fo[b, 12, x, y, z]
+                h13 = fo[b, 13, x, y, z]
+                h14 = fo[b, 14, x, y, z]
+                h15 = fo[b, 15, x, y, z]
+                h16 = fo[b, 16, x, y, z]
+                h17 = fo[b, 17, x, y, z]
+                h18 = fo[b, 18, x, y, z]
+                hzero = h0 - h0
+                nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18
+                nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18
+                nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18
+                nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17
+                nux = nm0 / nrho
+                nuy = nm1 / nrho
+                nuz = nm2 / nrho
+                nusq = nux * nux + nuy * nuy + nuz * nuz
+                v0 = h0
+                # link 1: c = (1, 0, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z
+                done = False
+                v1 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z]
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v1 = fo[b, 1, sx, sy, sz]
+                # link 2: c = (0, 1, 0)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v2 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z]
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v2 = fo[b, 2, sx, sy, sz]
+                # link 3: c = (0, 0, 1)
+                sx = x
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v3 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 2, x, y]
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v3 = fo[b, 3, sx, sy, sz]
+                # link 4: c = (0, 0, -1)
+                sx = x
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v4 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 2, x, y]
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v4 = fo[b, 4, sx, sy, sz]
+                # link 5: c = (0, -1, 0)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v5 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z]
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v5 = fo[b, 5, sx, sy, sz]
+                # link 6: c = (-1, 0, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z
+                done = False
+                v6 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z]
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                -nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v6 = fo[b, 6, sx, sy, sz]
+                # link 7: c = (1, 1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v7 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v7 = fo[b, 7, sx, sy, sz]
+                # link 8: c = (1, 0, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v8 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v8 = fo[b, 8, sx, sy, sz]
+                # link 9: c = (1, 0, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v9 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v9 = fo[b, 9, sx, sy, sz]
+                # link 10: c = (1, -1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v10 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v10 = fo[b, 10, sx, sy, sz]
+                # link 11: c = (0, 1, 1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v11 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v11 = fo[b, 11, sx, sy, sz]
+                # link 12: c = (0, 1, -1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v12 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v12 = fo[b, 12, sx, sy, sz]
+                # link 13: c = (0, -1, 1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v13 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v13 = fo[b, 13, sx, sy, sz]
+                # link 14: c = (0, -1, -1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v14 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v14 = fo[b, 14, sx, sy, sz]
+                # link 15: c = (-1, 1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v15 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v15 = fo[b, 15, sx, sy, sz]
+                # link 16: c = (-1, 0, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v16 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v16 = fo[b, 16, sx, sy, sz]
+                # link 17: c = (-1, 0, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v17 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v17 = fo[b, 17, sx, sy, sz]
+                # link 18: c = (-1, -1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v18 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v18 = fo[b, 18, sx, sy, sz]
+                zs[kk] = z
+                sp0[kk + 1] = v0
+                sp1[kk + 1] = v1
+                sp2[kk + 1] = v2
+                sp3[kk + 0] = v3
+                sp4[kk + 2] = v4
+                sp5[kk + 1] = v5
+                sp6[kk + 1] = v6
+                sp7[kk + 1] = v7
+                sp8[kk + 0] = v8
+                sp9[kk + 2] = v9
+                sp10[kk + 1] = v10
+                sp11[kk + 0] = v11
+                sp12[kk + 2] = v12
+                sp13[kk + 0] = v13
+                sp14[kk + 2] = v14
+                sp15[kk + 1] = v15
+                sp16[kk + 0] = v16
+                sp17[kk + 2] = v17
+                sp18[kk + 1] = v18
+                if has_force:
+                    gp0[kk + 1] = force[b, 0, x, y, z]
+                    gp1[kk + 1] = force[b, 1, x, y, z]
+                    gp2[kk + 1] = force[b, 2, x, y, z]
+                kk += 1
+        if kk > 0:
+            row_d3q19_rbgk_smagorinsky(sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp9, sp10, sp11, sp12, sp13, sp14, sp15, sp16, sp17, sp18,
+                op0, op1, op2, op3, op4, op5, op6, op7, op8, op9, op10, op11, op12, op13, op14, op15, op16, op17, op18, gp0, gp1, gp2, 1, kk + 1, has_force, k)
+            for j in range(kk):
+                z = zs[j]
+                d0[z] = op0[j + 1]
+                d1[z] = op1[j + 1]
+                d2[z] = op2[j + 1]
+                d3[z] = op3[j + 1]
+                d4[z] = op4[j + 1]
+                d5[z] = op5[j + 1]
+                d6[z] = op6[j + 1]
+                d7[z] = op7[j + 1]
+                d8[z] = op8[j + 1]
+                d9[z] = op9[j + 1]
+                d10[z] = op10[j + 1]
+                d11[z] = op11[j + 1]
+                d12[z] = op12[j + 1]
+                d13[z] = op13[j + 1]
+                d14[z] = op14[j + 1]
+                d15[z] = op15[j + 1]
+                d16[z] = op16[j + 1]
+                d17[z] = op17[j + 1]
+                d18[z] = op18[j + 1]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
@@ -4085,7 +7069,6 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_ki
     evs = np.empty((nchunks, 64), dtype=fo.dtype)
     lbs = np.empty((nchunks, 608), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((19, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
@@ -4111,7 +7094,7 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_ki
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt and not special
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -4220,14 +7203,10 @@ def step_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_ki
             if stream:
                 stream_d3q19_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, g0, g1, g2, evp, lbp, nz, has_force, k)
-            if special:
-                for z in range(nz):
-                    if ntype[b, x, y, z] != FLUID:
-                        node_d3q19_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind,
-                                   fu_x, fu_y, fu_z, face_rho, force, has_force, ci, cf,
-                                   w, opp, prm, k, px, py, pz)
         if nt:
             store_fence()
+        fix_rows_d3q19_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -4759,6 +7738,1532 @@ def stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
         stream_line(d26, zl, buf, 832 + so)
 
 
+@njit(**_ROW_OPTS)
+def fix_rows_d3q27_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d3q27_bgk, rows r0 .. r1 - 1 (generated)."""
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    b_one = prm[P_ONE]
+    b_two = prm[P_TWO]
+    b_k45 = prm[P_K45]
+    b_k15 = prm[P_K15]
+    b_k6 = prm[P_K6]
+    sc = np.empty((1, 27, 1, 1, nz + 4), dtype=fo.dtype)
+    oc = np.empty((1, 27, 1, 1, nz + 4), dtype=fo.dtype)
+    gc = np.zeros((1, 3, 1, 1, nz + 4), dtype=fo.dtype)
+    zs = np.empty(nz, dtype=np.int64)
+    sp0 = row_pointer(sc, 0, 0, 0, 0)
+    sp1 = row_pointer(sc, 0, 1, 0, 0)
+    sp2 = row_pointer(sc, 0, 2, 0, 0)
+    sp3 = row_pointer(sc, 0, 3, 0, 0)
+    sp4 = row_pointer(sc, 0, 4, 0, 0)
+    sp5 = row_pointer(sc, 0, 5, 0, 0)
+    sp6 = row_pointer(sc, 0, 6, 0, 0)
+    sp7 = row_pointer(sc, 0, 7, 0, 0)
+    sp8 = row_pointer(sc, 0, 8, 0, 0)
+    sp9 = row_pointer(sc, 0, 9, 0, 0)
+    sp10 = row_pointer(sc, 0, 10, 0, 0)
+    sp11 = row_pointer(sc, 0, 11, 0, 0)
+    sp12 = row_pointer(sc, 0, 12, 0, 0)
+    sp13 = row_pointer(sc, 0, 13, 0, 0)
+    sp14 = row_pointer(sc, 0, 14, 0, 0)
+    sp15 = row_pointer(sc, 0, 15, 0, 0)
+    sp16 = row_pointer(sc, 0, 16, 0, 0)
+    sp17 = row_pointer(sc, 0, 17, 0, 0)
+    sp18 = row_pointer(sc, 0, 18, 0, 0)
+    sp19 = row_pointer(sc, 0, 19, 0, 0)
+    sp20 = row_pointer(sc, 0, 20, 0, 0)
+    sp21 = row_pointer(sc, 0, 21, 0, 0)
+    sp22 = row_pointer(sc, 0, 22, 0, 0)
+    sp23 = row_pointer(sc, 0, 23, 0, 0)
+    sp24 = row_pointer(sc, 0, 24, 0, 0)
+    sp25 = row_pointer(sc, 0, 25, 0, 0)
+    sp26 = row_pointer(sc, 0, 26, 0, 0)
+    op0 = row_pointer(oc, 0, 0, 0, 0)
+    op1 = row_pointer(oc, 0, 1, 0, 0)
+    op2 = row_pointer(oc, 0, 2, 0, 0)
+    op3 = row_pointer(oc, 0, 3, 0, 0)
+    op4 = row_pointer(oc, 0, 4, 0, 0)
+    op5 = row_pointer(oc, 0, 5, 0, 0)
+    op6 = row_pointer(oc, 0, 6, 0, 0)
+    op7 = row_pointer(oc, 0, 7, 0, 0)
+    op8 = row_pointer(oc, 0, 8, 0, 0)
+    op9 = row_pointer(oc, 0, 9, 0, 0)
+    op10 = row_pointer(oc, 0, 10, 0, 0)
+    op11 = row_pointer(oc, 0, 11, 0, 0)
+    op12 = row_pointer(oc, 0, 12, 0, 0)
+    op13 = row_pointer(oc, 0, 13, 0, 0)
+    op14 = row_pointer(oc, 0, 14, 0, 0)
+    op15 = row_pointer(oc, 0, 15, 0, 0)
+    op16 = row_pointer(oc, 0, 16, 0, 0)
+    op17 = row_pointer(oc, 0, 17, 0, 0)
+    op18 = row_pointer(oc, 0, 18, 0, 0)
+    op19 = row_pointer(oc, 0, 19, 0, 0)
+    op20 = row_pointer(oc, 0, 20, 0, 0)
+    op21 = row_pointer(oc, 0, 21, 0, 0)
+    op22 = row_pointer(oc, 0, 22, 0, 0)
+    op23 = row_pointer(oc, 0, 23, 0, 0)
+    op24 = row_pointer(oc, 0, 24, 0, 0)
+    op25 = row_pointer(oc, 0, 25, 0, 0)
+    op26 = row_pointer(oc, 0, 26, 0, 0)
+    gp0 = row_pointer(gc, 0, 0, 0, 0)
+    gp1 = row_pointer(gc, 0, 1, 0, 0)
+    gp2 = row_pointer(gc, 0, 2, 0, 0)
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        d9 = fn[b, 9, x, y]
+        d10 = fn[b, 10, x, y]
+        d11 = fn[b, 11, x, y]
+        d12 = fn[b, 12, x, y]
+        d13 = fn[b, 13, x, y]
+        d14 = fn[b, 14, x, y]
+        d15 = fn[b, 15, x, y]
+        d16 = fn[b, 16, x, y]
+        d17 = fn[b, 17, x, y]
+        d18 = fn[b, 18, x, y]
+        d19 = fn[b, 19, x, y]
+        d20 = fn[b, 20, x, y]
+        d21 = fn[b, 21, x, y]
+        d22 = fn[b, 22, x, y]
+        d23 = fn[b, 23, x, y]
+        d24 = fn[b, 24, x, y]
+        d25 = fn[b, 25, x, y]
+        d26 = fn[b, 26, x, y]
+        kk = 0
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
+                    continue
+                if t == SOLID:
+                    d0[z] = fo[b, 0, x, y, z]
+                    d1[z] = fo[b, 1, x, y, z]
+                    d2[z] = fo[b, 2, x, y, z]
+                    d3[z] = fo[b, 3, x, y, z]
+                    d4[z] = fo[b, 4, x, y, z]
+                    d5[z] = fo[b, 5, x, y, z]
+                    d6[z] = fo[b, 6, x, y, z]
+                    d7[z] = fo[b, 7, x, y, z]
+                    d8[z] = fo[b, 8, x, y, z]
+                    d9[z] = fo[b, 9, x, y, z]
+                    d10[z] = fo[b, 10, x, y, z]
+                    d11[z] = fo[b, 11, x, y, z]
+                    d12[z] = fo[b, 12, x, y, z]
+                    d13[z] = fo[b, 13, x, y, z]
+                    d14[z] = fo[b, 14, x, y, z]
+                    d15[z] = fo[b, 15, x, y, z]
+                    d16[z] = fo[b, 16, x, y, z]
+                    d17[z] = fo[b, 17, x, y, z]
+                    d18[z] = fo[b, 18, x, y, z]
+                    d19[z] = fo[b, 19, x, y, z]
+                    d20[z] = fo[b, 20, x, y, z]
+                    d21[z] = fo[b, 21, x, y, z]
+                    d22[z] = fo[b, 22, x, y, z]
+                    d23[z] = fo[b, 23, x, y, z]
+                    d24[z] = fo[b, 24, x, y, z]
+                    d25[z] = fo[b, 25, x, y, z]
+                    d26[z] = fo[b, 26, x, y, z]
+                    continue
+                h0 = fo[b, 0, x, y, z]
+                h1 = fo[b, 1, x, y, z]
+                h2 = fo[b, 2, x, y, z]
+                h3 = fo[b, 3, x, y, z]
+                h4 = fo[b, 4, x, y, z]
+                h5 = fo[b, 5, x, y, z]
+                h6 = fo[b, 6, x, y, z]
+                h7 = fo[b, 7, x, y, z]
+                h8 = fo[b, 8, x, y, z]
+                h9 = fo[b, 9, x, y, z]
+                h10 = fo[b, 10, x, y, z]
+                h11 = fo[b, 11, x, y, z]
+                h12 = fo[b, 12, x, y, z]
+                h13 = fo[b, 13, x, y, z]
+                h14 = fo[b, 14, x, y, z]
+                h15 = fo[b, 15, x, y, z]
+                h16 = fo[b, 16, x, y, z]
+                h17 = fo[b, 17, x, y, z]
+                h18 = fo[b, 18, x, y, z]
+                h19 = fo[b, 19, x, y, z]
+                h20 = fo[b, 20, x, y, z]
+                h21 = fo[b, 21, x, y, z]
+                h22 = fo[b, 22, x, y, z]
+                h23 = fo[b, 23, x, y, z]
+                h24 = fo[b, 24, x, y, z]
+                h25 = fo[b, 25, x, y, z]
+                h26 = fo[b, 26, x, y, z]
+                hzero = h0 - h0
+                nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18 + h19 + h20 + h21 + h22 + h23 + h24 + h25 + h26
+                nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18 + h19 + h20 + h21 + h22 - h23 - h24 - h25 - h26
+                nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18 + h19 + h20 - h21 - h22 + h23 + h24 - h25 - h26
+                nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17 + h19 - h20 + h21 - h22 + h23 - h24 + h25 - h26
+                nux = nm0 / nrho
+                nuy = nm1 / nrho
+                nuz = nm2 / nrho
+                nusq = nux * nux + nuy * nuy + nuz * nuz
+                v0 = h0
+                # link 1: c = (1, 0, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z
+                done = False
+                v1 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z]
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v1 = fo[b, 1, sx, sy, sz]
+                # link 2: c = (0, 1, 0)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v2 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z]
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v2 = fo[b, 2, sx, sy, sz]
+                # link 3: c = (0, 0, 1)
+                sx = x
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v3 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 2, x, y]
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v3 = fo[b, 3, sx, sy, sz]
+                # link 4: c = (0, 0, -1)
+                sx = x
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v4 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 2, x, y]
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v4 = fo[b, 4, sx, sy, sz]
+                # link 5: c = (0, -1, 0)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v5 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z]
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v5 = fo[b, 5, sx, sy, sz]
+                # link 6: c = (-1, 0, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z
+                done = False
+                v6 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z]
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                -nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v6 = fo[b, 6, sx, sy, sz]
+                # link 7: c = (1, 1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v7 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v7 = fo[b, 7, sx, sy, sz]
+                # link 8: c = (1, 0, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v8 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v8 = fo[b, 8, sx, sy, sz]
+                # link 9: c = (1, 0, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v9 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v9 = fo[b, 9, sx, sy, sz]
+                # link 10: c = (1, -1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v10 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v10 = fo[b, 10, sx, sy, sz]
+                # link 11: c = (0, 1, 1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v11 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v11 = fo[b, 11, sx, sy, sz]
+                # link 12: c = (0, 1, -1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v12 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v12 = fo[b, 12, sx, sy, sz]
+                # link 13: c = (0, -1, 1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v13 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v13 = fo[b, 13, sx, sy, sz]
+                # link 14: c = (0, -1, -1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v14 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v14 = fo[b, 14, sx, sy, sz]
+                # link 15: c = (-1, 1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v15 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v15 = fo[b, 15, sx, sy, sz]
+                # link 16: c = (-1, 0, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v16 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v16 = fo[b, 16, sx, sy, sz]
+                # link 17: c = (-1, 0, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v17 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v17 = fo[b, 17, sx, sy, sz]
+                # link 18: c = (-1, -1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v18 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v18 = fo[b, 18, sx, sy, sz]
+                # link 19: c = (1, 1, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v19 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v19 = anti_bounce_back(fo[b, 26, x, y, z], w[19], face_rho[bface],
+                                                nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v19 = fo[b, 19, sx, sy, sz]
+                # link 20: c = (1, 1, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v20 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v20 = anti_bounce_back(fo[b, 25, x, y, z], w[20], face_rho[bface],
+                                                nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v20 = fo[b, 20, sx, sy, sz]
+                # link 21: c = (1, -1, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v21 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v21 = anti_bounce_back(fo[b, 24, x, y, z], w[21], face_rho[bface],
+                                                nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v21 = fo[b, 21, sx, sy, sz]
+                # link 22: c = (1, -1, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v22 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v22 = anti_bounce_back(fo[b, 23, x, y, z], w[22], face_rho[bface],
+                                                nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v22 = fo[b, 22, sx, sy, sz]
+                # link 23: c = (-1, 1, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v23 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v23 = anti_bounce_back(fo[b, 22, x, y, z], w[23], face_rho[bface],
+                                                -nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v23 = fo[b, 23, sx, sy, sz]
+                # link 24: c = (-1, 1, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v24 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v24 = anti_bounce_back(fo[b, 21, x, y, z], w[24], face_rho[bface],
+                                                -nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v24 = fo[b, 24, sx, sy, sz]
+                # link 25: c = (-1, -1, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v25 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v25 = anti_bounce_back(fo[b, 20, x, y, z], w[25], face_rho[bface],
+                                                -nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v25 = fo[b, 25, sx, sy, sz]
+                # link 26: c = (-1, -1, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v26 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v26 = anti_bounce_back(fo[b, 19, x, y, z], w[26], face_rho[bface],
+                                                -nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v26 = fo[b, 26, sx, sy, sz]
+                zs[kk] = z
+                sp0[kk + 1] = v0
+                sp1[kk + 1] = v1
+                sp2[kk + 1] = v2
+                sp3[kk + 0] = v3
+                sp4[kk + 2] = v4
+                sp5[kk + 1] = v5
+                sp6[kk + 1] = v6
+                sp7[kk + 1] = v7
+                sp8[kk + 0] = v8
+                sp9[kk + 2] = v9
+                sp10[kk + 1] = v10
+                sp11[kk + 0] = v11
+                sp12[kk + 2] = v12
+                sp13[kk + 0] = v13
+                sp14[kk + 2] = v14
+                sp15[kk + 1] = v15
+                sp16[kk + 0] = v16
+                sp17[kk + 2] = v17
+                sp18[kk + 1] = v18
+                sp19[kk + 0] = v19
+                sp20[kk + 2] = v20
+                sp21[kk + 0] = v21
+                sp22[kk + 2] = v22
+                sp23[kk + 0] = v23
+                sp24[kk + 2] = v24
+                sp25[kk + 0] = v25
+                sp26[kk + 2] = v26
+                if has_force:
+                    gp0[kk + 1] = force[b, 0, x, y, z]
+                    gp1[kk + 1] = force[b, 1, x, y, z]
+                    gp2[kk + 1] = force[b, 2, x, y, z]
+                kk += 1
+        if kk > 0:
+            row_d3q27_bgk(sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp9, sp10, sp11, sp12, sp13, sp14, sp15, sp16, sp17, sp18, sp19, sp20, sp21, sp22, sp23, sp24, sp25, sp26,
+                op0, op1, op2, op3, op4, op5, op6, op7, op8, op9, op10, op11, op12, op13, op14, op15, op16, op17, op18, op19, op20, op21, op22, op23, op24, op25, op26, gp0, gp1, gp2, 1, kk + 1, has_force, k)
+            for j in range(kk):
+                z = zs[j]
+                d0[z] = op0[j + 1]
+                d1[z] = op1[j + 1]
+                d2[z] = op2[j + 1]
+                d3[z] = op3[j + 1]
+                d4[z] = op4[j + 1]
+                d5[z] = op5[j + 1]
+                d6[z] = op6[j + 1]
+                d7[z] = op7[j + 1]
+                d8[z] = op8[j + 1]
+                d9[z] = op9[j + 1]
+                d10[z] = op10[j + 1]
+                d11[z] = op11[j + 1]
+                d12[z] = op12[j + 1]
+                d13[z] = op13[j + 1]
+                d14[z] = op14[j + 1]
+                d15[z] = op15[j + 1]
+                d16[z] = op16[j + 1]
+                d17[z] = op17[j + 1]
+                d18[z] = op18[j + 1]
+                d19[z] = op19[j + 1]
+                d20[z] = op20[j + 1]
+                d21[z] = op21[j + 1]
+                d22[z] = op22[j + 1]
+                d23[z] = op23[j + 1]
+                d24[z] = op24[j + 1]
+                d25[z] = op25[j + 1]
+                d26[z] = op26[j + 1]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
@@ -4781,7 +9286,6 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
     evs = np.empty((nchunks, 64), dtype=fo.dtype)
     lbs = np.empty((nchunks, 864), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((27, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
@@ -4807,7 +9311,7 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt and not special
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -4948,14 +9452,10 @@ def step_d3q27_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
             if stream:
                 stream_d3q27_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
-            if special:
-                for z in range(nz):
-                    if ntype[b, x, y, z] != FLUID:
-                        node_d3q27_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind,
-                                   fu_x, fu_y, fu_z, face_rho, force, has_force, ci, cf,
-                                   w, opp, prm, k, px, py, pz)
         if nt:
             store_fence()
+        fix_rows_d3q27_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -5566,6 +10066,1532 @@ def stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13,
         stream_line(d26, zl, buf, 832 + so)
 
 
+@njit(**_ROW_OPTS)
+def fix_rows_d3q27_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d3q27_trt, rows r0 .. r1 - 1 (generated)."""
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    b_one = prm[P_ONE]
+    b_two = prm[P_TWO]
+    b_k45 = prm[P_K45]
+    b_k15 = prm[P_K15]
+    b_k6 = prm[P_K6]
+    sc = np.empty((1, 27, 1, 1, nz + 4), dtype=fo.dtype)
+    oc = np.empty((1, 27, 1, 1, nz + 4), dtype=fo.dtype)
+    gc = np.zeros((1, 3, 1, 1, nz + 4), dtype=fo.dtype)
+    zs = np.empty(nz, dtype=np.int64)
+    sp0 = row_pointer(sc, 0, 0, 0, 0)
+    sp1 = row_pointer(sc, 0, 1, 0, 0)
+    sp2 = row_pointer(sc, 0, 2, 0, 0)
+    sp3 = row_pointer(sc, 0, 3, 0, 0)
+    sp4 = row_pointer(sc, 0, 4, 0, 0)
+    sp5 = row_pointer(sc, 0, 5, 0, 0)
+    sp6 = row_pointer(sc, 0, 6, 0, 0)
+    sp7 = row_pointer(sc, 0, 7, 0, 0)
+    sp8 = row_pointer(sc, 0, 8, 0, 0)
+    sp9 = row_pointer(sc, 0, 9, 0, 0)
+    sp10 = row_pointer(sc, 0, 10, 0, 0)
+    sp11 = row_pointer(sc, 0, 11, 0, 0)
+    sp12 = row_pointer(sc, 0, 12, 0, 0)
+    sp13 = row_pointer(sc, 0, 13, 0, 0)
+    sp14 = row_pointer(sc, 0, 14, 0, 0)
+    sp15 = row_pointer(sc, 0, 15, 0, 0)
+    sp16 = row_pointer(sc, 0, 16, 0, 0)
+    sp17 = row_pointer(sc, 0, 17, 0, 0)
+    sp18 = row_pointer(sc, 0, 18, 0, 0)
+    sp19 = row_pointer(sc, 0, 19, 0, 0)
+    sp20 = row_pointer(sc, 0, 20, 0, 0)
+    sp21 = row_pointer(sc, 0, 21, 0, 0)
+    sp22 = row_pointer(sc, 0, 22, 0, 0)
+    sp23 = row_pointer(sc, 0, 23, 0, 0)
+    sp24 = row_pointer(sc, 0, 24, 0, 0)
+    sp25 = row_pointer(sc, 0, 25, 0, 0)
+    sp26 = row_pointer(sc, 0, 26, 0, 0)
+    op0 = row_pointer(oc, 0, 0, 0, 0)
+    op1 = row_pointer(oc, 0, 1, 0, 0)
+    op2 = row_pointer(oc, 0, 2, 0, 0)
+    op3 = row_pointer(oc, 0, 3, 0, 0)
+    op4 = row_pointer(oc, 0, 4, 0, 0)
+    op5 = row_pointer(oc, 0, 5, 0, 0)
+    op6 = row_pointer(oc, 0, 6, 0, 0)
+    op7 = row_pointer(oc, 0, 7, 0, 0)
+    op8 = row_pointer(oc, 0, 8, 0, 0)
+    op9 = row_pointer(oc, 0, 9, 0, 0)
+    op10 = row_pointer(oc, 0, 10, 0, 0)
+    op11 = row_pointer(oc, 0, 11, 0, 0)
+    op12 = row_pointer(oc, 0, 12, 0, 0)
+    op13 = row_pointer(oc, 0, 13, 0, 0)
+    op14 = row_pointer(oc, 0, 14, 0, 0)
+    op15 = row_pointer(oc, 0, 15, 0, 0)
+    op16 = row_pointer(oc, 0, 16, 0, 0)
+    op17 = row_pointer(oc, 0, 17, 0, 0)
+    op18 = row_pointer(oc, 0, 18, 0, 0)
+    op19 = row_pointer(oc, 0, 19, 0, 0)
+    op20 = row_pointer(oc, 0, 20, 0, 0)
+    op21 = row_pointer(oc, 0, 21, 0, 0)
+    op22 = row_pointer(oc, 0, 22, 0, 0)
+    op23 = row_pointer(oc, 0, 23, 0, 0)
+    op24 = row_pointer(oc, 0, 24, 0, 0)
+    op25 = row_pointer(oc, 0, 25, 0, 0)
+    op26 = row_pointer(oc, 0, 26, 0, 0)
+    gp0 = row_pointer(gc, 0, 0, 0, 0)
+    gp1 = row_pointer(gc, 0, 1, 0, 0)
+    gp2 = row_pointer(gc, 0, 2, 0, 0)
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        d9 = fn[b, 9, x, y]
+        d10 = fn[b, 10, x, y]
+        d11 = fn[b, 11, x, y]
+        d12 = fn[b, 12, x, y]
+        d13 = fn[b, 13, x, y]
+        d14 = fn[b, 14, x, y]
+        d15 = fn[b, 15, x, y]
+        d16 = fn[b, 16, x, y]
+        d17 = fn[b, 17, x, y]
+        d18 = fn[b, 18, x, y]
+        d19 = fn[b, 19, x, y]
+        d20 = fn[b, 20, x, y]
+        d21 = fn[b, 21, x, y]
+        d22 = fn[b, 22, x, y]
+        d23 = fn[b, 23, x, y]
+        d24 = fn[b, 24, x, y]
+        d25 = fn[b, 25, x, y]
+        d26 = fn[b, 26, x, y]
+        kk = 0
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
+                    continue
+                if t == SOLID:
+                    d0[z] = fo[b, 0, x, y, z]
+                    d1[z] = fo[b, 1, x, y, z]
+                    d2[z] = fo[b, 2, x, y, z]
+                    d3[z] = fo[b, 3, x, y, z]
+                    d4[z] = fo[b, 4, x, y, z]
+                    d5[z] = fo[b, 5, x, y, z]
+                    d6[z] = fo[b, 6, x, y, z]
+                    d7[z] = fo[b, 7, x, y, z]
+                    d8[z] = fo[b, 8, x, y, z]
+                    d9[z] = fo[b, 9, x, y, z]
+                    d10[z] = fo[b, 10, x, y, z]
+                    d11[z] = fo[b, 11, x, y, z]
+                    d12[z] = fo[b, 12, x, y, z]
+                    d13[z] = fo[b, 13, x, y, z]
+                    d14[z] = fo[b, 14, x, y, z]
+                    d15[z] = fo[b, 15, x, y, z]
+                    d16[z] = fo[b, 16, x, y, z]
+                    d17[z] = fo[b, 17, x, y, z]
+                    d18[z] = fo[b, 18, x, y, z]
+                    d19[z] = fo[b, 19, x, y, z]
+                    d20[z] = fo[b, 20, x, y, z]
+                    d21[z] = fo[b, 21, x, y, z]
+                    d22[z] = fo[b, 22, x, y, z]
+                    d23[z] = fo[b, 23, x, y, z]
+                    d24[z] = fo[b, 24, x, y, z]
+                    d25[z] = fo[b, 25, x, y, z]
+                    d26[z] = fo[b, 26, x, y, z]
+                    continue
+                h0 = fo[b, 0, x, y, z]
+                h1 = fo[b, 1, x, y, z]
+                h2 = fo[b, 2, x, y, z]
+                h3 = fo[b, 3, x, y, z]
+                h4 = fo[b, 4, x, y, z]
+                h5 = fo[b, 5, x, y, z]
+                h6 = fo[b, 6, x, y, z]
+                h7 = fo[b, 7, x, y, z]
+                h8 = fo[b, 8, x, y, z]
+                h9 = fo[b, 9, x, y, z]
+                h10 = fo[b, 10, x, y, z]
+                h11 = fo[b, 11, x, y, z]
+                h12 = fo[b, 12, x, y, z]
+                h13 = fo[b, 13, x, y, z]
+                h14 = fo[b, 14, x, y, z]
+                h15 = fo[b, 15, x, y, z]
+                h16 = fo[b, 16, x, y, z]
+                h17 = fo[b, 17, x, y, z]
+                h18 = fo[b, 18, x, y, z]
+                h19 = fo[b, 19, x, y, z]
+                h20 = fo[b, 20, x, y, z]
+                h21 = fo[b, 21, x, y, z]
+                h22 = fo[b, 22, x, y, z]
+                h23 = fo[b, 23, x, y, z]
+                h24 = fo[b, 24, x, y, z]
+                h25 = fo[b, 25, x, y, z]
+                h26 = fo[b, 26, x, y, z]
+                hzero = h0 - h0
+                nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18 + h19 + h20 + h21 + h22 + h23 + h24 + h25 + h26
+                nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18 + h19 + h20 + h21 + h22 - h23 - h24 - h25 - h26
+                nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18 + h19 + h20 - h21 - h22 + h23 + h24 - h25 - h26
+                nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17 + h19 - h20 + h21 - h22 + h23 - h24 + h25 - h26
+                nux = nm0 / nrho
+                nuy = nm1 / nrho
+                nuz = nm2 / nrho
+                nusq = nux * nux + nuy * nuy + nuz * nuz
+                v0 = h0
+                # link 1: c = (1, 0, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z
+                done = False
+                v1 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z]
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v1 = fo[b, 1, sx, sy, sz]
+                # link 2: c = (0, 1, 0)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v2 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z]
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v2 = fo[b, 2, sx, sy, sz]
+                # link 3: c = (0, 0, 1)
+                sx = x
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v3 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 2, x, y]
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v3 = fo[b, 3, sx, sy, sz]
+                # link 4: c = (0, 0, -1)
+                sx = x
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v4 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 2, x, y]
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v4 = fo[b, 4, sx, sy, sz]
+                # link 5: c = (0, -1, 0)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v5 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z]
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v5 = fo[b, 5, sx, sy, sz]
+                # link 6: c = (-1, 0, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z
+                done = False
+                v6 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z]
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                -nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v6 = fo[b, 6, sx, sy, sz]
+                # link 7: c = (1, 1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v7 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v7 = fo[b, 7, sx, sy, sz]
+                # link 8: c = (1, 0, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v8 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v8 = fo[b, 8, sx, sy, sz]
+                # link 9: c = (1, 0, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v9 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v9 = fo[b, 9, sx, sy, sz]
+                # link 10: c = (1, -1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v10 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v10 = fo[b, 10, sx, sy, sz]
+                # link 11: c = (0, 1, 1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v11 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v11 = fo[b, 11, sx, sy, sz]
+                # link 12: c = (0, 1, -1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v12 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v12 = fo[b, 12, sx, sy, sz]
+                # link 13: c = (0, -1, 1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v13 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v13 = fo[b, 13, sx, sy, sz]
+                # link 14: c = (0, -1, -1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v14 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v14 = fo[b, 14, sx, sy, sz]
+                # link 15: c = (-1, 1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v15 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v15 = fo[b, 15, sx, sy, sz]
+                # link 16: c = (-1, 0, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v16 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v16 = fo[b, 16, sx, sy, sz]
+                # link 17: c = (-1, 0, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v17 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v17 = fo[b, 17, sx, sy, sz]
+                # link 18: c = (-1, -1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v18 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v18 = fo[b, 18, sx, sy, sz]
+                # link 19: c = (1, 1, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v19 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v19 = anti_bounce_back(fo[b, 26, x, y, z], w[19], face_rho[bface],
+                                                nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v19 = fo[b, 19, sx, sy, sz]
+                # link 20: c = (1, 1, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v20 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v20 = anti_bounce_back(fo[b, 25, x, y, z], w[20], face_rho[bface],
+                                                nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v20 = fo[b, 20, sx, sy, sz]
+                # link 21: c = (1, -1, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v21 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v21 = anti_bounce_back(fo[b, 24, x, y, z], w[21], face_rho[bface],
+                                                nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v21 = fo[b, 21, sx, sy, sz]
+                # link 22: c = (1, -1, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v22 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v22 = anti_bounce_back(fo[b, 23, x, y, z], w[22], face_rho[bface],
+                                                nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v22 = fo[b, 22, sx, sy, sz]
+                # link 23: c = (-1, 1, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v23 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v23 = anti_bounce_back(fo[b, 22, x, y, z], w[23], face_rho[bface],
+                                                -nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v23 = fo[b, 23, sx, sy, sz]
+                # link 24: c = (-1, 1, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v24 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v24 = anti_bounce_back(fo[b, 21, x, y, z], w[24], face_rho[bface],
+                                                -nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v24 = fo[b, 24, sx, sy, sz]
+                # link 25: c = (-1, -1, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v25 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v25 = anti_bounce_back(fo[b, 20, x, y, z], w[25], face_rho[bface],
+                                                -nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v25 = fo[b, 25, sx, sy, sz]
+                # link 26: c = (-1, -1, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v26 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v26 = anti_bounce_back(fo[b, 19, x, y, z], w[26], face_rho[bface],
+                                                -nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v26 = fo[b, 26, sx, sy, sz]
+                zs[kk] = z
+                sp0[kk + 1] = v0
+                sp1[kk + 1] = v1
+                sp2[kk + 1] = v2
+                sp3[kk + 0] = v3
+                sp4[kk + 2] = v4
+                sp5[kk + 1] = v5
+                sp6[kk + 1] = v6
+                sp7[kk + 1] = v7
+                sp8[kk + 0] = v8
+                sp9[kk + 2] = v9
+                sp10[kk + 1] = v10
+                sp11[kk + 0] = v11
+                sp12[kk + 2] = v12
+                sp13[kk + 0] = v13
+                sp14[kk + 2] = v14
+                sp15[kk + 1] = v15
+                sp16[kk + 0] = v16
+                sp17[kk + 2] = v17
+                sp18[kk + 1] = v18
+                sp19[kk + 0] = v19
+                sp20[kk + 2] = v20
+                sp21[kk + 0] = v21
+                sp22[kk + 2] = v22
+                sp23[kk + 0] = v23
+                sp24[kk + 2] = v24
+                sp25[kk + 0] = v25
+                sp26[kk + 2] = v26
+                if has_force:
+                    gp0[kk + 1] = force[b, 0, x, y, z]
+                    gp1[kk + 1] = force[b, 1, x, y, z]
+                    gp2[kk + 1] = force[b, 2, x, y, z]
+                kk += 1
+        if kk > 0:
+            row_d3q27_trt(sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp9, sp10, sp11, sp12, sp13, sp14, sp15, sp16, sp17, sp18, sp19, sp20, sp21, sp22, sp23, sp24, sp25, sp26,
+                op0, op1, op2, op3, op4, op5, op6, op7, op8, op9, op10, op11, op12, op13, op14, op15, op16, op17, op18, op19, op20, op21, op22, op23, op24, op25, op26, gp0, gp1, gp2, 1, kk + 1, has_force, k)
+            for j in range(kk):
+                z = zs[j]
+                d0[z] = op0[j + 1]
+                d1[z] = op1[j + 1]
+                d2[z] = op2[j + 1]
+                d3[z] = op3[j + 1]
+                d4[z] = op4[j + 1]
+                d5[z] = op5[j + 1]
+                d6[z] = op6[j + 1]
+                d7[z] = op7[j + 1]
+                d8[z] = op8[j + 1]
+                d9[z] = op9[j + 1]
+                d10[z] = op10[j + 1]
+                d11[z] = op11[j + 1]
+                d12[z] = op12[j + 1]
+                d13[z] = op13[j + 1]
+                d14[z] = op14[j + 1]
+                d15[z] = op15[j + 1]
+                d16[z] = op16[j + 1]
+                d17[z] = op17[j + 1]
+                d18[z] = op18[j + 1]
+                d19[z] = op19[j + 1]
+                d20[z] = op20[j + 1]
+                d21[z] = op21[j + 1]
+                d22[z] = op22[j + 1]
+                d23[z] = op23[j + 1]
+                d24[z] = op24[j + 1]
+                d25[z] = op25[j + 1]
+                d26[z] = op26[j + 1]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
@@ -5588,7 +11614,6 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
     evs = np.empty((nchunks, 64), dtype=fo.dtype)
     lbs = np.empty((nchunks, 864), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((27, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
@@ -5614,7 +11639,7 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt and not special
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -5755,14 +11780,10 @@ def step_d3q27_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_
             if stream:
                 stream_d3q27_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
-            if special:
-                for z in range(nz):
-                    if ntype[b, x, y, z] != FLUID:
-                        node_d3q27_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind,
-                                   fu_x, fu_y, fu_z, face_rho, force, has_force, ci, cf,
-                                   w, opp, prm, k, px, py, pz)
         if nt:
             store_fence()
+        fix_rows_d3q27_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 @njit(**_CELL_OPTS)
@@ -6314,6 +12335,1532 @@ def stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s
         stream_line(d26, zl, buf, 832 + so)
 
 
+@njit(**_ROW_OPTS)
+def fix_rows_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+        fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz):
+    """Special-node pass of step_d3q27_rbgk_smagorinsky, rows r0 .. r1 - 1 (generated)."""
+    nx = fo.shape[2]
+    ny = fo.shape[3]
+    nz = fo.shape[4]
+    b_one = prm[P_ONE]
+    b_two = prm[P_TWO]
+    b_k45 = prm[P_K45]
+    b_k15 = prm[P_K15]
+    b_k6 = prm[P_K6]
+    sc = np.empty((1, 27, 1, 1, nz + 4), dtype=fo.dtype)
+    oc = np.empty((1, 27, 1, 1, nz + 4), dtype=fo.dtype)
+    gc = np.zeros((1, 3, 1, 1, nz + 4), dtype=fo.dtype)
+    zs = np.empty(nz, dtype=np.int64)
+    sp0 = row_pointer(sc, 0, 0, 0, 0)
+    sp1 = row_pointer(sc, 0, 1, 0, 0)
+    sp2 = row_pointer(sc, 0, 2, 0, 0)
+    sp3 = row_pointer(sc, 0, 3, 0, 0)
+    sp4 = row_pointer(sc, 0, 4, 0, 0)
+    sp5 = row_pointer(sc, 0, 5, 0, 0)
+    sp6 = row_pointer(sc, 0, 6, 0, 0)
+    sp7 = row_pointer(sc, 0, 7, 0, 0)
+    sp8 = row_pointer(sc, 0, 8, 0, 0)
+    sp9 = row_pointer(sc, 0, 9, 0, 0)
+    sp10 = row_pointer(sc, 0, 10, 0, 0)
+    sp11 = row_pointer(sc, 0, 11, 0, 0)
+    sp12 = row_pointer(sc, 0, 12, 0, 0)
+    sp13 = row_pointer(sc, 0, 13, 0, 0)
+    sp14 = row_pointer(sc, 0, 14, 0, 0)
+    sp15 = row_pointer(sc, 0, 15, 0, 0)
+    sp16 = row_pointer(sc, 0, 16, 0, 0)
+    sp17 = row_pointer(sc, 0, 17, 0, 0)
+    sp18 = row_pointer(sc, 0, 18, 0, 0)
+    sp19 = row_pointer(sc, 0, 19, 0, 0)
+    sp20 = row_pointer(sc, 0, 20, 0, 0)
+    sp21 = row_pointer(sc, 0, 21, 0, 0)
+    sp22 = row_pointer(sc, 0, 22, 0, 0)
+    sp23 = row_pointer(sc, 0, 23, 0, 0)
+    sp24 = row_pointer(sc, 0, 24, 0, 0)
+    sp25 = row_pointer(sc, 0, 25, 0, 0)
+    sp26 = row_pointer(sc, 0, 26, 0, 0)
+    op0 = row_pointer(oc, 0, 0, 0, 0)
+    op1 = row_pointer(oc, 0, 1, 0, 0)
+    op2 = row_pointer(oc, 0, 2, 0, 0)
+    op3 = row_pointer(oc, 0, 3, 0, 0)
+    op4 = row_pointer(oc, 0, 4, 0, 0)
+    op5 = row_pointer(oc, 0, 5, 0, 0)
+    op6 = row_pointer(oc, 0, 6, 0, 0)
+    op7 = row_pointer(oc, 0, 7, 0, 0)
+    op8 = row_pointer(oc, 0, 8, 0, 0)
+    op9 = row_pointer(oc, 0, 9, 0, 0)
+    op10 = row_pointer(oc, 0, 10, 0, 0)
+    op11 = row_pointer(oc, 0, 11, 0, 0)
+    op12 = row_pointer(oc, 0, 12, 0, 0)
+    op13 = row_pointer(oc, 0, 13, 0, 0)
+    op14 = row_pointer(oc, 0, 14, 0, 0)
+    op15 = row_pointer(oc, 0, 15, 0, 0)
+    op16 = row_pointer(oc, 0, 16, 0, 0)
+    op17 = row_pointer(oc, 0, 17, 0, 0)
+    op18 = row_pointer(oc, 0, 18, 0, 0)
+    op19 = row_pointer(oc, 0, 19, 0, 0)
+    op20 = row_pointer(oc, 0, 20, 0, 0)
+    op21 = row_pointer(oc, 0, 21, 0, 0)
+    op22 = row_pointer(oc, 0, 22, 0, 0)
+    op23 = row_pointer(oc, 0, 23, 0, 0)
+    op24 = row_pointer(oc, 0, 24, 0, 0)
+    op25 = row_pointer(oc, 0, 25, 0, 0)
+    op26 = row_pointer(oc, 0, 26, 0, 0)
+    gp0 = row_pointer(gc, 0, 0, 0, 0)
+    gp1 = row_pointer(gc, 0, 1, 0, 0)
+    gp2 = row_pointer(gc, 0, 2, 0, 0)
+    for r in range(r0, r1):
+        b = r // (nx * ny)
+        x = (r // ny) % nx
+        y = r % ny
+        if rowflag[b, x, y] == ROW_PLAIN:
+            continue
+        inner = rowflag[b, x, y] == ROW_INNER
+        d0 = fn[b, 0, x, y]
+        d1 = fn[b, 1, x, y]
+        d2 = fn[b, 2, x, y]
+        d3 = fn[b, 3, x, y]
+        d4 = fn[b, 4, x, y]
+        d5 = fn[b, 5, x, y]
+        d6 = fn[b, 6, x, y]
+        d7 = fn[b, 7, x, y]
+        d8 = fn[b, 8, x, y]
+        d9 = fn[b, 9, x, y]
+        d10 = fn[b, 10, x, y]
+        d11 = fn[b, 11, x, y]
+        d12 = fn[b, 12, x, y]
+        d13 = fn[b, 13, x, y]
+        d14 = fn[b, 14, x, y]
+        d15 = fn[b, 15, x, y]
+        d16 = fn[b, 16, x, y]
+        d17 = fn[b, 17, x, y]
+        d18 = fn[b, 18, x, y]
+        d19 = fn[b, 19, x, y]
+        d20 = fn[b, 20, x, y]
+        d21 = fn[b, 21, x, y]
+        d22 = fn[b, 22, x, y]
+        d23 = fn[b, 23, x, y]
+        d24 = fn[b, 24, x, y]
+        d25 = fn[b, 25, x, y]
+        d26 = fn[b, 26, x, y]
+        kk = 0
+        for seg in range(3):
+            za = 0
+            zc = 0
+            if seg == 0:
+                zc = 1
+            elif seg == 1 and inner:
+                za = rowspan[b, x, y, 0]
+                zc = rowspan[b, x, y, 1]
+            elif seg == 2 and nz > 1:
+                za = nz - 1
+                zc = nz
+            for z in range(za, zc):
+                t = ntype[b, x, y, z]
+                if t == FLUID:
+                    continue
+                if t == SOLID:
+                    d0[z] = fo[b, 0, x, y, z]
+                    d1[z] = fo[b, 1, x, y, z]
+                    d2[z] = fo[b, 2, x, y, z]
+                    d3[z] = fo[b, 3, x, y, z]
+                    d4[z] = fo[b, 4, x, y, z]
+                    d5[z] = fo[b, 5, x, y, z]
+                    d6[z] = fo[b, 6, x, y, z]
+                    d7[z] = fo[b, 7, x, y, z]
+                    d8[z] = fo[b, 8, x, y, z]
+                    d9[z] = fo[b, 9, x, y, z]
+                    d10[z] = fo[b, 10, x, y, z]
+                    d11[z] = fo[b, 11, x, y, z]
+                    d12[z] = fo[b, 12, x, y, z]
+                    d13[z] = fo[b, 13, x, y, z]
+                    d14[z] = fo[b, 14, x, y, z]
+                    d15[z] = fo[b, 15, x, y, z]
+                    d16[z] = fo[b, 16, x, y, z]
+                    d17[z] = fo[b, 17, x, y, z]
+                    d18[z] = fo[b, 18, x, y, z]
+                    d19[z] = fo[b, 19, x, y, z]
+                    d20[z] = fo[b, 20, x, y, z]
+                    d21[z] = fo[b, 21, x, y, z]
+                    d22[z] = fo[b, 22, x, y, z]
+                    d23[z] = fo[b, 23, x, y, z]
+                    d24[z] = fo[b, 24, x, y, z]
+                    d25[z] = fo[b, 25, x, y, z]
+                    d26[z] = fo[b, 26, x, y, z]
+                    continue
+                h0 = fo[b, 0, x, y, z]
+                h1 = fo[b, 1, x, y, z]
+                h2 = fo[b, 2, x, y, z]
+                h3 = fo[b, 3, x, y, z]
+                h4 = fo[b, 4, x, y, z]
+                h5 = fo[b, 5, x, y, z]
+                h6 = fo[b, 6, x, y, z]
+                h7 = fo[b, 7, x, y, z]
+                h8 = fo[b, 8, x, y, z]
+                h9 = fo[b, 9, x, y, z]
+                h10 = fo[b, 10, x, y, z]
+                h11 = fo[b, 11, x, y, z]
+                h12 = fo[b, 12, x, y, z]
+                h13 = fo[b, 13, x, y, z]
+                h14 = fo[b, 14, x, y, z]
+                h15 = fo[b, 15, x, y, z]
+                h16 = fo[b, 16, x, y, z]
+                h17 = fo[b, 17, x, y, z]
+                h18 = fo[b, 18, x, y, z]
+                h19 = fo[b, 19, x, y, z]
+                h20 = fo[b, 20, x, y, z]
+                h21 = fo[b, 21, x, y, z]
+                h22 = fo[b, 22, x, y, z]
+                h23 = fo[b, 23, x, y, z]
+                h24 = fo[b, 24, x, y, z]
+                h25 = fo[b, 25, x, y, z]
+                h26 = fo[b, 26, x, y, z]
+                hzero = h0 - h0
+                nrho = h0 + h1 + h2 + h3 + h4 + h5 + h6 + h7 + h8 + h9 + h10 + h11 + h12 + h13 + h14 + h15 + h16 + h17 + h18 + h19 + h20 + h21 + h22 + h23 + h24 + h25 + h26
+                nm0 = h1 - h6 + h7 + h8 + h9 + h10 - h15 - h16 - h17 - h18 + h19 + h20 + h21 + h22 - h23 - h24 - h25 - h26
+                nm1 = h2 - h5 + h7 - h10 + h11 + h12 - h13 - h14 + h15 - h18 + h19 + h20 - h21 - h22 + h23 + h24 - h25 - h26
+                nm2 = h3 - h4 + h8 - h9 + h11 - h12 + h13 - h14 + h16 - h17 + h19 - h20 + h21 - h22 + h23 - h24 + h25 - h26
+                nux = nm0 / nrho
+                nuy = nm1 / nrho
+                nuz = nm2 / nrho
+                nusq = nux * nux + nuy * nuy + nuz * nuz
+                v0 = h0
+                # link 1: c = (1, 0, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z
+                done = False
+                v1 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z]
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v1 = anti_bounce_back(fo[b, 6, x, y, z], w[1], face_rho[bface],
+                                                nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v1 = moving_bounce_back(fo[b, 6, x, y, z], w[1], nrho, usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v1 = fo[b, 1, sx, sy, sz]
+                # link 2: c = (0, 1, 0)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v2 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z]
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v2 = anti_bounce_back(fo[b, 5, x, y, z], w[2], face_rho[bface],
+                                                nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v2 = moving_bounce_back(fo[b, 5, x, y, z], w[2], nrho, usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v2 = fo[b, 2, sx, sy, sz]
+                # link 3: c = (0, 0, 1)
+                sx = x
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v3 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 2, x, y]
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v3 = anti_bounce_back(fo[b, 4, x, y, z], w[3], face_rho[bface],
+                                                nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v3 = moving_bounce_back(fo[b, 4, x, y, z], w[3], nrho, usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v3 = fo[b, 3, sx, sy, sz]
+                # link 4: c = (0, 0, -1)
+                sx = x
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v4 = hzero
+                if ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 2, x, y]
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v4 = anti_bounce_back(fo[b, 3, x, y, z], w[4], face_rho[bface],
+                                                -nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v4 = moving_bounce_back(fo[b, 3, x, y, z], w[4], nrho, -usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v4 = fo[b, 4, sx, sy, sz]
+                # link 5: c = (0, -1, 0)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v5 = hzero
+                if ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z]
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v5 = anti_bounce_back(fo[b, 2, x, y, z], w[5], face_rho[bface],
+                                                -nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v5 = moving_bounce_back(fo[b, 2, x, y, z], w[5], nrho, -usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v5 = fo[b, 5, sx, sy, sz]
+                # link 6: c = (-1, 0, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z
+                done = False
+                v6 = hzero
+                if ffa >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z]
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v6 = anti_bounce_back(fo[b, 1, x, y, z], w[6], face_rho[bface],
+                                                -nux, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v6 = moving_bounce_back(fo[b, 1, x, y, z], w[6], nrho, -usolid[b, 0, sx, sy, sz], b_k6)
+                    else:
+                        v6 = fo[b, 6, sx, sy, sz]
+                # link 7: c = (1, 1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v7 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v7 = anti_bounce_back(fo[b, 18, x, y, z], w[7], face_rho[bface],
+                                                nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v7 = moving_bounce_back(fo[b, 18, x, y, z], w[7], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v7 = fo[b, 7, sx, sy, sz]
+                # link 8: c = (1, 0, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v8 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v8 = anti_bounce_back(fo[b, 17, x, y, z], w[8], face_rho[bface],
+                                                nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v8 = moving_bounce_back(fo[b, 17, x, y, z], w[8], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v8 = fo[b, 8, sx, sy, sz]
+                # link 9: c = (1, 0, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v9 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v9 = anti_bounce_back(fo[b, 16, x, y, z], w[9], face_rho[bface],
+                                                nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v9 = moving_bounce_back(fo[b, 16, x, y, z], w[9], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v9 = fo[b, 9, sx, sy, sz]
+                # link 10: c = (1, -1, 0)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v10 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v10 = anti_bounce_back(fo[b, 15, x, y, z], w[10], face_rho[bface],
+                                                nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v10 = moving_bounce_back(fo[b, 15, x, y, z], w[10], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v10 = fo[b, 10, sx, sy, sz]
+                # link 11: c = (0, 1, 1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v11 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v11 = anti_bounce_back(fo[b, 14, x, y, z], w[11], face_rho[bface],
+                                                nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v11 = moving_bounce_back(fo[b, 14, x, y, z], w[11], nrho, usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v11 = fo[b, 11, sx, sy, sz]
+                # link 12: c = (0, 1, -1)
+                sx = x
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v12 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v12 = anti_bounce_back(fo[b, 13, x, y, z], w[12], face_rho[bface],
+                                                nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v12 = moving_bounce_back(fo[b, 13, x, y, z], w[12], nrho, usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v12 = fo[b, 12, sx, sy, sz]
+                # link 13: c = (0, -1, 1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v13 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v13 = anti_bounce_back(fo[b, 12, x, y, z], w[13], face_rho[bface],
+                                                -nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v13 = moving_bounce_back(fo[b, 12, x, y, z], w[13], nrho, -usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v13 = fo[b, 13, sx, sy, sz]
+                # link 14: c = (0, -1, -1)
+                sx = x
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v14 = hzero
+                if ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v14 = anti_bounce_back(fo[b, 11, x, y, z], w[14], face_rho[bface],
+                                                -nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v14 = moving_bounce_back(fo[b, 11, x, y, z], w[14], nrho, -usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v14 = fo[b, 14, sx, sy, sz]
+                # link 15: c = (-1, 1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z
+                done = False
+                v15 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z]
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v15 = anti_bounce_back(fo[b, 10, x, y, z], w[15], face_rho[bface],
+                                                -nux + nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v15 = moving_bounce_back(fo[b, 10, x, y, z], w[15], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v15 = fo[b, 15, sx, sy, sz]
+                # link 16: c = (-1, 0, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v16 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v16 = anti_bounce_back(fo[b, 9, x, y, z], w[16], face_rho[bface],
+                                                -nux + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v16 = moving_bounce_back(fo[b, 9, x, y, z], w[16], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v16 = fo[b, 16, sx, sy, sz]
+                # link 17: c = (-1, 0, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v17 = hzero
+                if ffa >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v17 = anti_bounce_back(fo[b, 8, x, y, z], w[17], face_rho[bface],
+                                                -nux - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v17 = moving_bounce_back(fo[b, 8, x, y, z], w[17], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v17 = fo[b, 17, sx, sy, sz]
+                # link 18: c = (-1, -1, 0)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z
+                done = False
+                v18 = hzero
+                if ffa >= 0 or ffb >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z]
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v18 = anti_bounce_back(fo[b, 7, x, y, z], w[18], face_rho[bface],
+                                                -nux - nuy, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v18 = moving_bounce_back(fo[b, 7, x, y, z], w[18], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz], b_k6)
+                    else:
+                        v18 = fo[b, 18, sx, sy, sz]
+                # link 19: c = (1, 1, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v19 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v19 = anti_bounce_back(fo[b, 26, x, y, z], w[19], face_rho[bface],
+                                                nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v19 = moving_bounce_back(fo[b, 26, x, y, z], w[19], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v19 = fo[b, 19, sx, sy, sz]
+                # link 20: c = (1, 1, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v20 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v20 = anti_bounce_back(fo[b, 25, x, y, z], w[20], face_rho[bface],
+                                                nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v20 = moving_bounce_back(fo[b, 25, x, y, z], w[20], nrho, usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v20 = fo[b, 20, sx, sy, sz]
+                # link 21: c = (1, -1, 1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v21 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v21 = anti_bounce_back(fo[b, 24, x, y, z], w[21], face_rho[bface],
+                                                nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v21 = moving_bounce_back(fo[b, 24, x, y, z], w[21], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v21 = fo[b, 21, sx, sy, sz]
+                # link 22: c = (1, -1, -1)
+                sx = x - 1
+                ffa = -1
+                if sx < 0:
+                    if px:
+                        sx += nx
+                    else:
+                        ffa = 0
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v22 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v22 = anti_bounce_back(fo[b, 23, x, y, z], w[22], face_rho[bface],
+                                                nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v22 = moving_bounce_back(fo[b, 23, x, y, z], w[22], nrho, usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v22 = fo[b, 22, sx, sy, sz]
+                # link 23: c = (-1, 1, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v23 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v23 = anti_bounce_back(fo[b, 22, x, y, z], w[23], face_rho[bface],
+                                                -nux + nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v23 = moving_bounce_back(fo[b, 22, x, y, z], w[23], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v23 = fo[b, 23, sx, sy, sz]
+                # link 24: c = (-1, 1, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y - 1
+                ffb = -1
+                if sy < 0:
+                    if py:
+                        sy += ny
+                    else:
+                        ffb = 2
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v24 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] + fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] + fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] + fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v24 = anti_bounce_back(fo[b, 21, x, y, z], w[24], face_rho[bface],
+                                                -nux + nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v24 = moving_bounce_back(fo[b, 21, x, y, z], w[24], nrho, -usolid[b, 0, sx, sy, sz] + usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v24 = fo[b, 24, sx, sy, sz]
+                # link 25: c = (-1, -1, 1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z - 1
+                ffc = -1
+                if sz < 0:
+                    if pz:
+                        sz += nz
+                    else:
+                        ffc = 4
+                done = False
+                v25 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] + fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] + fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] + fu_z[ffc - 4, 2, x, y]
+                        v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v25 = anti_bounce_back(fo[b, 20, x, y, z], w[25], face_rho[bface],
+                                                -nux - nuy + nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v25 = moving_bounce_back(fo[b, 20, x, y, z], w[25], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] + usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v25 = fo[b, 25, sx, sy, sz]
+                # link 26: c = (-1, -1, -1)
+                sx = x + 1
+                ffa = -1
+                if sx >= nx:
+                    if px:
+                        sx -= nx
+                    else:
+                        ffa = 1
+                sy = y + 1
+                ffb = -1
+                if sy >= ny:
+                    if py:
+                        sy -= ny
+                    else:
+                        ffb = 3
+                sz = z + 1
+                ffc = -1
+                if sz >= nz:
+                    if pz:
+                        sz -= nz
+                    else:
+                        ffc = 5
+                done = False
+                v26 = hzero
+                if ffa >= 0 or ffb >= 0 or ffc >= 0:
+                    best = 99
+                    bface = -1
+                    if ffa >= 0 and face_kind[ffa] < best:
+                        best = face_kind[ffa]
+                        bface = ffa
+                    if ffb >= 0 and face_kind[ffb] < best:
+                        best = face_kind[ffb]
+                        bface = ffb
+                    if ffc >= 0 and face_kind[ffc] < best:
+                        best = face_kind[ffc]
+                        bface = ffc
+                    if best == WALL or best == VELOCITY:
+                        cuw = hzero
+                        if ffa >= 0 and (face_kind[ffa] == WALL or face_kind[ffa] == VELOCITY):
+                            cuw += -fu_x[ffa - 0, 0, y, z] - fu_x[ffa - 0, 1, y, z] - fu_x[ffa - 0, 2, y, z]
+                        if ffb >= 0 and (face_kind[ffb] == WALL or face_kind[ffb] == VELOCITY):
+                            cuw += -fu_y[ffb - 2, 0, x, z] - fu_y[ffb - 2, 1, x, z] - fu_y[ffb - 2, 2, x, z]
+                        if ffc >= 0 and (face_kind[ffc] == WALL or face_kind[ffc] == VELOCITY):
+                            cuw += -fu_z[ffc - 4, 0, x, y] - fu_z[ffc - 4, 1, x, y] - fu_z[ffc - 4, 2, x, y]
+                        v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, cuw, b_k6)
+                        done = True
+                    elif best == PRESSURE:
+                        v26 = anti_bounce_back(fo[b, 19, x, y, z], w[26], face_rho[bface],
+                                                -nux - nuy - nuz, nusq, b_one, b_k45, b_k15, b_two)
+                        done = True
+                    else:  # outflow: pull from the node clamped into the domain
+                        sx = min(max(sx, 0), nx - 1)
+                        sy = min(max(sy, 0), ny - 1)
+                        sz = min(max(sz, 0), nz - 1)
+                if not done:
+                    if ntype[b, sx, sy, sz] == SOLID:
+                        v26 = moving_bounce_back(fo[b, 19, x, y, z], w[26], nrho, -usolid[b, 0, sx, sy, sz] - usolid[b, 1, sx, sy, sz] - usolid[b, 2, sx, sy, sz], b_k6)
+                    else:
+                        v26 = fo[b, 26, sx, sy, sz]
+                zs[kk] = z
+                sp0[kk + 1] = v0
+                sp1[kk + 1] = v1
+                sp2[kk + 1] = v2
+                sp3[kk + 0] = v3
+                sp4[kk + 2] = v4
+                sp5[kk + 1] = v5
+                sp6[kk + 1] = v6
+                sp7[kk + 1] = v7
+                sp8[kk + 0] = v8
+                sp9[kk + 2] = v9
+                sp10[kk + 1] = v10
+                sp11[kk + 0] = v11
+                sp12[kk + 2] = v12
+                sp13[kk + 0] = v13
+                sp14[kk + 2] = v14
+                sp15[kk + 1] = v15
+                sp16[kk + 0] = v16
+                sp17[kk + 2] = v17
+                sp18[kk + 1] = v18
+                sp19[kk + 0] = v19
+                sp20[kk + 2] = v20
+                sp21[kk + 0] = v21
+                sp22[kk + 2] = v22
+                sp23[kk + 0] = v23
+                sp24[kk + 2] = v24
+                sp25[kk + 0] = v25
+                sp26[kk + 2] = v26
+                if has_force:
+                    gp0[kk + 1] = force[b, 0, x, y, z]
+                    gp1[kk + 1] = force[b, 1, x, y, z]
+                    gp2[kk + 1] = force[b, 2, x, y, z]
+                kk += 1
+        if kk > 0:
+            row_d3q27_rbgk_smagorinsky(sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp9, sp10, sp11, sp12, sp13, sp14, sp15, sp16, sp17, sp18, sp19, sp20, sp21, sp22, sp23, sp24, sp25, sp26,
+                op0, op1, op2, op3, op4, op5, op6, op7, op8, op9, op10, op11, op12, op13, op14, op15, op16, op17, op18, op19, op20, op21, op22, op23, op24, op25, op26, gp0, gp1, gp2, 1, kk + 1, has_force, k)
+            for j in range(kk):
+                z = zs[j]
+                d0[z] = op0[j + 1]
+                d1[z] = op1[j + 1]
+                d2[z] = op2[j + 1]
+                d3[z] = op3[j + 1]
+                d4[z] = op4[j + 1]
+                d5[z] = op5[j + 1]
+                d6[z] = op6[j + 1]
+                d7[z] = op7[j + 1]
+                d8[z] = op8[j + 1]
+                d9[z] = op9[j + 1]
+                d10[z] = op10[j + 1]
+                d11[z] = op11[j + 1]
+                d12[z] = op12[j + 1]
+                d13[z] = op13[j + 1]
+                d14[z] = op14[j + 1]
+                d15[z] = op15[j + 1]
+                d16[z] = op16[j + 1]
+                d17[z] = op17[j + 1]
+                d18[z] = op18[j + 1]
+                d19[z] = op19[j + 1]
+                d20[z] = op20[j + 1]
+                d21[z] = op21[j + 1]
+                d22[z] = op22[j + 1]
+                d23[z] = op23[j + 1]
+                d24[z] = op24[j + 1]
+                d25[z] = op25[j + 1]
+                d26[z] = op26[j + 1]
+
+
 @njit(parallel=True, **_OPTS)
 def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y, fu_z,
         face_rho, force, has_force, ci, cf, w, opp, prm, nchunks, nt_min_bytes):
@@ -6336,7 +13883,6 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_ki
     evs = np.empty((nchunks, 64), dtype=fo.dtype)
     lbs = np.empty((nchunks, 864), dtype=fo.dtype)
     for ch in prange(nchunks):
-        tmp = np.empty((27, 1), dtype=fo.dtype)
         ev = evs[ch]
         evp = array_pointer(ev)
         lbp = array_pointer(lbs[ch])
@@ -6362,7 +13908,7 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_ki
             fxr = x if has_force else 0
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
-            stream = nt and not special
+            stream = nt
             s0 = row_pointer(fo, b, 0, x, y)
             d0 = row_pointer(fn, b, 0, x, y)
             s1 = row_pointer(fo, b, 1, xm, y)
@@ -6503,14 +14049,10 @@ def step_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_ki
             if stream:
                 stream_d3q27_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13, s14, s15, s16, s17, s18, s19, s20, s21, s22, s23, s24, s25, s26,
                     d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12, d13, d14, d15, d16, d17, d18, d19, d20, d21, d22, d23, d24, d25, d26, g0, g1, g2, evp, lbp, nz, has_force, k)
-            if special:
-                for z in range(nz):
-                    if ntype[b, x, y, z] != FLUID:
-                        node_d3q27_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind,
-                                   fu_x, fu_y, fu_z, face_rho, force, has_force, ci, cf,
-                                   w, opp, prm, k, px, py, pz)
         if nt:
             store_fence()
+        fix_rows_d3q27_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
+                      fu_z, face_rho, force, has_force, w, prm, k, r0, r1, px, py, pz)
 
 
 STEP_KERNELS = {
