@@ -39,7 +39,10 @@ def bench(src: Path, cache: Path, threads: int, env_name: str = "jfc",
 
 
 def step_s(run: dict) -> list[float]:
-    """Seconds per control step at each level (the bench's ``level0``, ``level1``, ... keys)."""
+    """Seconds per control step at each level (the jet bench's ``level0``, ``level1``, ... keys;
+    the fish bench's ``levels`` list)."""
+    if "levels" in run:
+        return [row["seconds_per_control_step"] for row in run["levels"]]
     n = sum(1 for k in run if k.startswith("level") and k[5:].isdigit())
     return [run[f"level{i}"]["seconds_per_control_step"] for i in range(n)]
 
