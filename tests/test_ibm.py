@@ -103,6 +103,35 @@ def test_direct_forcing_momentum_balance_and_no_slip(iterations):
     np.testing.assert_allclose(slip, expected, atol=1e-14)
 
 
+def test_streamed_moments_from_shared_node_moments_are_bit_identical():
+    """Markers of one body share their supports, so ``streamed_moments_at_markers`` computes the
+    node moments once over the box holding every support when that box is smaller than the
+    supports together, and per support node otherwise (``_streamed_moments``, the reference
+    form). Both sum the same values in the same order: equal to the last bit, periodic and
+    clamped, float64 and float32 populations, markers at the grid's edge included."""
+    from mlprl.lbm import ibm
+
+    rng = np.random.default_rng(7)
+    c = np.array([[0, 0, 0], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1],
+                  [1, 1, 0], [-1, -1, 0], [1, 0, 1], [-1, 0, -1], [0, 1, 1], [0, -1, -1],
+                  [1, -1, 0], [-1, 1, 0], [1, 0, -1], [-1, 0, 1], [0, 1, -1], [0, -1, 1]])
+    shape = (12, 9, 10)
+    pos = np.concatenate([rng.uniform(2.0, 6.0, (200, 3)), [[2.0, 2.0, 2.0], [9.0, 6.0, 7.0]]])
+    for dtype in (np.float64, np.float32):
+        f = rng.uniform(0.02, 0.08, (19, *shape)).astype(dtype)
+        for periodic in (True, False):
+            rho, u = ibm.streamed_moments_at_markers(f, c, pos, periodic=periodic)
+            rho_ref, u_ref = np.empty(len(pos)), np.empty((len(pos), 3))
+            ibm._streamed_moments(f, c.astype(np.int64), pos, ibm._kernel_id("peskin4"),
+                                  periodic, rho_ref, u_ref)
+            np.testing.assert_array_equal(rho, rho_ref)
+            np.testing.assert_array_equal(u, u_ref)
+    # two markers far apart: the box is larger than their supports, the per-node path is used
+    far = np.array([[2.5, 2.5, 2.5], [8.5, 5.5, 6.5]])
+    rho, u = ibm.streamed_moments_at_markers(f, c, far)
+    assert rho.shape == (2,) and np.isfinite(u).all()
+
+
 def test_streamed_moments_match_streaming_then_moments():
     """Moments of upwind-gathered populations equal the moments of an explicitly streamed
     (periodic np.roll) copy, interpolated: exact algebra, round-off tolerance 1e-12."""

@@ -368,6 +368,77 @@ def _streamed_moments(f, c, pos, kid, periodic, rho_out, u_out):
         u_out[m, 2] = uz
 
 
+@numba.njit(cache=True)
+def _node_moments(f, c, periodic, x0, y0, z0, mom):
+    """``mom[:, a, b, e]`` = density and momentum ``(rho, m_x, m_y, m_z)`` of the streamed
+    populations at node ``(x0 + a, y0 + b, z0 + e)``: the sums of :func:`_streamed_moments`,
+    each node's in the same order (population by population, the outer loop here, so that the
+    reads run along the contiguous z axis)."""
+    q = f.shape[0]
+    nx, ny, nz = f.shape[1], f.shape[2], f.shape[3]
+    mom[...] = 0.0
+    for i in range(q):
+        cx = c[i, 0]
+        cy = c[i, 1]
+        cz = c[i, 2]
+        for a in range(mom.shape[1]):
+            xs = x0 + a - cx
+            if periodic:
+                xs %= nx
+            else:
+                xs = min(max(xs, 0), nx - 1)
+            for b in range(mom.shape[2]):
+                ys = y0 + b - cy
+                if periodic:
+                    ys %= ny
+                else:
+                    ys = min(max(ys, 0), ny - 1)
+                for e in range(mom.shape[3]):
+                    zs = z0 + e - cz
+                    if periodic:
+                        zs %= nz
+                    else:
+                        zs = min(max(zs, 0), nz - 1)
+                    v = f[i, xs, ys, zs]
+                    mom[0, a, b, e] += v
+                    mom[1, a, b, e] += cx * v
+                    mom[2, a, b, e] += cy * v
+                    mom[3, a, b, e] += cz * v
+
+
+@numba.njit(cache=True)
+def _interpolate_moments(mom, x0, y0, z0, pos, kid, rho_out, u_out):
+    """The interpolation of :func:`_streamed_moments` from node moments computed once
+    (:func:`_node_moments` over a box at ``(x0, y0, z0)`` holding every marker's support):
+    the same operations in the same order, so the same numbers to the last bit."""
+    wx = np.empty(4)
+    wy = np.empty(4)
+    wz = np.empty(4)
+    for m in range(pos.shape[0]):
+        i0 = _stencil(pos[m, 0], kid, wx) - x0
+        j0 = _stencil(pos[m, 1], kid, wy) - y0
+        k0 = _stencil(pos[m, 2], kid, wz) - z0
+        r_acc = 0.0
+        ux = 0.0
+        uy = 0.0
+        uz = 0.0
+        for a in range(4):
+            for b in range(4):
+                for e in range(4):
+                    wgt = wx[a] * wy[b] * wz[e]
+                    if wgt == 0.0:
+                        continue
+                    rho = mom[0, i0 + a, j0 + b, k0 + e]
+                    r_acc += wgt * rho
+                    ux += wgt * mom[1, i0 + a, j0 + b, k0 + e] / rho
+                    uy += wgt * mom[2, i0 + a, j0 + b, k0 + e] / rho
+                    uz += wgt * mom[3, i0 + a, j0 + b, k0 + e] / rho
+        rho_out[m] = r_acc
+        u_out[m, 0] = ux
+        u_out[m, 1] = uy
+        u_out[m, 2] = uz
+
+
 def streamed_moments_at_markers(
     f: np.ndarray,
     c: np.ndarray,
@@ -396,8 +467,23 @@ def streamed_moments_at_markers(
     if f.ndim != 4 or c.shape != (f.shape[0], 3):
         raise ValueError(f"f must be (q, nx, ny, nz) and c (q, 3); got {f.shape}, {c.shape}")
     pos = _check_positions(pos_lu, f.shape[1:], kernel)
-    rho = np.empty(pos.shape[0])
-    u = np.empty((pos.shape[0], 3))
-    _streamed_moments(f, np.ascontiguousarray(c, dtype=np.int64), pos, _kernel_id(kernel),
-                      bool(periodic), rho, u)
+    m = pos.shape[0]
+    rho = np.empty(m)
+    u = np.empty((m, 3))
+    c64 = np.ascontiguousarray(c, dtype=np.int64)
+    kid = _kernel_id(kernel)
+    if m == 0:
+        return rho, u
+    # Neighbouring markers share most of their 4x4x4 supports: when the box holding every
+    # support has fewer nodes than the supports together (a body's markers), the node moments
+    # are computed once per node (same sums, same result); else once per support node.
+    lo = np.floor(pos).astype(np.int64).min(axis=0) - 1
+    hi = np.floor(pos).astype(np.int64).max(axis=0) + 3
+    box = hi - lo
+    if int(np.prod(box)) <= 64 * m:
+        mom = np.empty((4, int(box[0]), int(box[1]), int(box[2])))
+        _node_moments(f, c64, bool(periodic), int(lo[0]), int(lo[1]), int(lo[2]), mom)
+        _interpolate_moments(mom, int(lo[0]), int(lo[1]), int(lo[2]), pos, kid, rho, u)
+    else:
+        _streamed_moments(f, c64, pos, kid, bool(periodic), rho, u)
     return rho, u
