@@ -518,8 +518,8 @@ def fix_rows_source(name: str, model: str, batched: bool | None = None) -> str:
          "    b_k6 = prm[P_K6]"]
     if batched:
         # scratch rows: gathered populations (shifted by 1 - c_iz), results, forces, node z's
-        L += ["    sc = np.empty((1, %d, 1, 1, nz + 4), dtype=fo.dtype)" % q,
-              "    oc = np.empty((1, %d, 1, 1, nz + 4), dtype=fo.dtype)" % q,
+        L += [f"    sc = np.empty((1, {q}, 1, 1, nz + 4), dtype=fo.dtype)",
+              f"    oc = np.empty((1, {q}, 1, 1, nz + 4), dtype=fo.dtype)",
               "    gc = np.zeros((1, 3, 1, 1, nz + 4), dtype=fo.dtype)",
               "    zs = np.empty(nz, dtype=np.int64)"]
         L += [f"    sp{i} = row_pointer(sc, 0, {i}, 0, 0)" for i in range(q)]
