@@ -7,6 +7,10 @@
 # and one torch thread each. Each SAC run trains for the training wall time its seed's progressive
 # run recorded (schedule.sac_seconds = that run's train_wall_s; the config's sac_steps is lifted). SIGTERM/SIGINT: the running training checkpoints and exits with
 # status interrupted; the script stops there, and rerunning it resumes that run.
+# Seed 0 of both methods trains on commit 36e69dc (the LBM kernels before 7a93a1f, which made the
+# LBM levels 1.6x cheaper): resume an unfinished seed-0 run from that code first
+# (PYTHONPATH=/work/old/src, a worktree of 36e69dc; docs/results.md, fish section), since this
+# script resumes with the checkout's code.
 set -euo pipefail
 export NUMBA_NUM_THREADS="${NUMBA_NUM_THREADS:-1}" OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 out="${1:-runs/fish-cpu3}"
