@@ -313,6 +313,13 @@ class DirectForcing:
         return out, total * vol[:, None]
 
 
+@numba.njit(cache=True, inline="always")
+def _upwind(s: int, n: int, periodic: bool) -> int:
+    """Upwind neighbour index ``s`` on an axis of ``n`` nodes: wrapped around a periodic grid,
+    else clamped to the edge node (as the solver does at open faces)."""
+    return s % n if periodic else min(max(s, 0), n - 1)
+
+
 @numba.njit(cache=True)
 def _streamed_moments(f, c, pos, kid, periodic, rho_out, u_out):
     q = f.shape[0]
@@ -345,15 +352,8 @@ def _streamed_moments(f, c, pos, kid, periodic, rho_out, u_out):
                         xs = x - c[i, 0]
                         ys = y - c[i, 1]
                         zs = z - c[i, 2]
-                        if periodic:
-                            xs %= nx
-                            ys %= ny
-                            zs %= nz
-                        else:
-                            xs = min(max(xs, 0), nx - 1)
-                            ys = min(max(ys, 0), ny - 1)
-                            zs = min(max(zs, 0), nz - 1)
-                        v = f[i, xs, ys, zs]
+                        v = f[i, _upwind(xs, nx, periodic), _upwind(ys, ny, periodic),
+                              _upwind(zs, nz, periodic)]
                         rho += v
                         mx += c[i, 0] * v
                         my += c[i, 1] * v
@@ -382,24 +382,11 @@ def _node_moments(f, c, periodic, x0, y0, z0, mom):
         cy = c[i, 1]
         cz = c[i, 2]
         for a in range(mom.shape[1]):
-            xs = x0 + a - cx
-            if periodic:
-                xs %= nx
-            else:
-                xs = min(max(xs, 0), nx - 1)
+            xs = _upwind(x0 + a - cx, nx, periodic)
             for b in range(mom.shape[2]):
-                ys = y0 + b - cy
-                if periodic:
-                    ys %= ny
-                else:
-                    ys = min(max(ys, 0), ny - 1)
+                ys = _upwind(y0 + b - cy, ny, periodic)
                 for e in range(mom.shape[3]):
-                    zs = z0 + e - cz
-                    if periodic:
-                        zs %= nz
-                    else:
-                        zs = min(max(zs, 0), nz - 1)
-                    v = f[i, xs, ys, zs]
+                    v = f[i, xs, ys, _upwind(z0 + e - cz, nz, periodic)]
                     mom[0, a, b, e] += v
                     mom[1, a, b, e] += cx * v
                     mom[2, a, b, e] += cy * v
@@ -477,8 +464,9 @@ def streamed_moments_at_markers(
     # Neighbouring markers share most of their 4x4x4 supports: when the box holding every
     # support has fewer nodes than the supports together (a body's markers), the node moments
     # are computed once per node (same sums, same result); else once per support node.
-    lo = np.floor(pos).astype(np.int64).min(axis=0) - 1
-    hi = np.floor(pos).astype(np.int64).max(axis=0) + 3
+    cell = np.floor(pos).astype(np.int64)
+    lo = cell.min(axis=0) - 1
+    hi = cell.max(axis=0) + 3
     box = hi - lo
     if int(np.prod(box)) <= 64 * m:
         mom = np.empty((4, int(box[0]), int(box[1]), int(box[2])))

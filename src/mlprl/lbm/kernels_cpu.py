@@ -335,6 +335,19 @@ def _wrap(s, n, periodic):
 
 
 @njit(inline="always", cache=True, error_model="numpy")
+def _outflow_source(s, n, periodic, face_lo, face_hi, face_kind):
+    """Source index ``s`` on an axis of ``n`` nodes as the row's vector path reads it: wrapped on
+    a periodic axis, clamped into the domain where it leaves through an OUTFLOW face (the
+    outflow rule), -1 where it leaves through another face kind."""
+    w = _wrap(s, n, periodic)
+    if w >= 0:
+        return w
+    if face_kind[face_lo if s < 0 else face_hi] != OUTFLOW:
+        return -1
+    return 0 if s < 0 else n - 1
+
+
+@njit(inline="always", cache=True, error_model="numpy")
 def _row_path_exact(ntype, b, x, y, z, face_kind, ci, px, py):
     """True when the row's vector path computes NEAR node (b, x, y, z) exactly as the boundary
     rules do, so that the special-node pass may skip it: the node lies inside its row
@@ -347,23 +360,9 @@ def _row_path_exact(ntype, b, x, y, z, face_kind, ci, px, py):
     if z <= 0 or z >= nz - 1:
         return False
     for i in range(1, ci.shape[0]):
-        sx = x - ci[i, 0]
-        sy = y - ci[i, 1]
-        if sx < 0 or sx >= nx:
-            if px:
-                sx = sx + nx if sx < 0 else sx - nx
-            elif face_kind[0 if sx < 0 else 1] != OUTFLOW:
-                return False
-            else:
-                sx = 0 if sx < 0 else nx - 1
-        if sy < 0 or sy >= ny:
-            if py:
-                sy = sy + ny if sy < 0 else sy - ny
-            elif face_kind[2 if sy < 0 else 3] != OUTFLOW:
-                return False
-            else:
-                sy = 0 if sy < 0 else ny - 1
-        if ntype[b, sx, sy, z - ci[i, 2]] == SOLID:
+        sx = _outflow_source(x - ci[i, 0], nx, px, 0, 1, face_kind)
+        sy = _outflow_source(y - ci[i, 1], ny, py, 2, 3, face_kind)
+        if sx < 0 or sy < 0 or ntype[b, sx, sy, z - ci[i, 2]] == SOLID:
             return False
     return True
 
