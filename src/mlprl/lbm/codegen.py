@@ -767,8 +767,15 @@ VEC = 8
 
 
 def _mode(name: str) -> str:
-    """3-D lattices: restrict row functions; D2Q9 vectorises over plain row views."""
-    return "restrict" if get_lattice(name).d == 3 else "rows"
+    """Every lattice: restrict row functions over raw row pointers.
+
+    The solver's population buffers have skewed planes (layout ``A`` to numba,
+    :func:`mlprl.lbm.stack.population_zeros`); numba's views of such rows carry a run-time
+    stride, which the loop vectoriser does not take, while raw row pointers do. (``"rows"``, the
+    earlier D2Q9 form over views of C-contiguous buffers, stays available in
+    :func:`kernel_source`.)"""
+    get_lattice(name)
+    return "restrict"
 
 
 def module_source(mode=_mode) -> str:

@@ -300,7 +300,8 @@ def impose_equilibrium(f, nodes, u, rho_fixed, cf, w, prm):
     """
     nb = f.shape[0]
     q = f.shape[1]
-    flat = f.reshape(nb, q, -1)
+    ny = f.shape[3]
+    nz = f.shape[4]
     one = prm[P_ONE]
     k3 = prm[P_K3]
     k45 = prm[P_K45]
@@ -310,18 +311,22 @@ def impose_equilibrium(f, nodes, u, rho_fixed, cf, w, prm):
             n = nodes[b, m]
             if n < 0:
                 continue
+            # the flat index unravelled (f may have padded planes: no flat view of it)
+            x = n // (ny * nz)
+            y = (n // nz) % ny
+            z = n % nz
             rho = rho_fixed[b, m]
             if math.isnan(rho):
-                rho = flat[b, 0, n] * 0
+                rho = f[b, 0, x, y, z] * 0
                 for i in range(q):
-                    rho += flat[b, i, n]
+                    rho += f[b, i, x, y, z]
             ux = u[b, 0, m]
             uy = u[b, 1, m]
             uz = u[b, 2, m]
             usq = ux * ux + uy * uy + uz * uz
             for i in range(q):
                 cu = cf[i, 0] * ux + cf[i, 1] * uy + cf[i, 2] * uz
-                flat[b, i, n] = feq_scalar(w[i], rho, cu, usq, one, k3, k45, k15)
+                f[b, i, x, y, z] = feq_scalar(w[i], rho, cu, usq, one, k3, k45, k15)
 
 
 @njit(inline="always", cache=True, error_model="numpy")

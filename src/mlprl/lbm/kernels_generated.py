@@ -186,6 +186,35 @@ def node_d2q9_bgk(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
     fn[b, 8, x, y, z] = o[8]
 
 
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d2q9_bgk_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+    else:
+        for z in range(z0, z1):
+            o = cell_d2q9_bgk((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+
+
 @njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
 def stream_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
         d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, ends, buf, nz, has_force, k):
@@ -737,53 +766,41 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
             stream = nt
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, y]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, xp, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, xm, y]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xm, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xp, y]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xp, y]
-            d8 = fn[b, 8, x, y]
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            if not stream:
-                if has_force:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_bgk_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
-                                         k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                else:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_bgk((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, xp, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, xm, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xm, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xp, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xp, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if stream:
+                pass
+            elif n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -815,29 +832,8 @@ def step_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
                     d7[z] = o[7]
                     d8[z] = o[8]
             if stream:
-                ps0 = row_pointer(fo, b, 0, x, y)
-                pd0 = row_pointer(fn, b, 0, x, y)
-                ps1 = row_pointer(fo, b, 1, xm, y)
-                pd1 = row_pointer(fn, b, 1, x, y)
-                ps2 = row_pointer(fo, b, 2, x, y)
-                pd2 = row_pointer(fn, b, 2, x, y)
-                ps3 = row_pointer(fo, b, 3, x, y)
-                pd3 = row_pointer(fn, b, 3, x, y)
-                ps4 = row_pointer(fo, b, 4, xp, y)
-                pd4 = row_pointer(fn, b, 4, x, y)
-                ps5 = row_pointer(fo, b, 5, xm, y)
-                pd5 = row_pointer(fn, b, 5, x, y)
-                ps6 = row_pointer(fo, b, 6, xm, y)
-                pd6 = row_pointer(fn, b, 6, x, y)
-                ps7 = row_pointer(fo, b, 7, xp, y)
-                pd7 = row_pointer(fn, b, 7, x, y)
-                ps8 = row_pointer(fo, b, 8, xp, y)
-                pd8 = row_pointer(fn, b, 8, x, y)
-                pg0 = row_pointer(force, fb, 0, fxr, fyr)
-                pg1 = row_pointer(force, fb, 1, fxr, fyr)
-                pg2 = row_pointer(force, fb, 2, fxr, fyr)
-                stream_d2q9_bgk(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
-                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
+                stream_d2q9_bgk(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, evp, lbp, nz, has_force, k)
         if nt:
             store_fence()
         fix_rows_d2q9_bgk(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
@@ -993,6 +989,35 @@ def node_d2q9_trt(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind, fu_x, fu_y,
     fn[b, 6, x, y, z] = o[6]
     fn[b, 7, x, y, z] = o[7]
     fn[b, 8, x, y, z] = o[8]
+
+
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d2q9_trt_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+    else:
+        for z in range(z0, z1):
+            o = cell_d2q9_trt((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
 
 
 @njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
@@ -1546,53 +1571,41 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
             stream = nt
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, y]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, xp, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, xm, y]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xm, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xp, y]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xp, y]
-            d8 = fn[b, 8, x, y]
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            if not stream:
-                if has_force:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_trt_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
-                                         k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                else:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_trt((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, xp, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, xm, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xm, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xp, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xp, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if stream:
+                pass
+            elif n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -1624,29 +1637,8 @@ def step_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y
                     d7[z] = o[7]
                     d8[z] = o[8]
             if stream:
-                ps0 = row_pointer(fo, b, 0, x, y)
-                pd0 = row_pointer(fn, b, 0, x, y)
-                ps1 = row_pointer(fo, b, 1, xm, y)
-                pd1 = row_pointer(fn, b, 1, x, y)
-                ps2 = row_pointer(fo, b, 2, x, y)
-                pd2 = row_pointer(fn, b, 2, x, y)
-                ps3 = row_pointer(fo, b, 3, x, y)
-                pd3 = row_pointer(fn, b, 3, x, y)
-                ps4 = row_pointer(fo, b, 4, xp, y)
-                pd4 = row_pointer(fn, b, 4, x, y)
-                ps5 = row_pointer(fo, b, 5, xm, y)
-                pd5 = row_pointer(fn, b, 5, x, y)
-                ps6 = row_pointer(fo, b, 6, xm, y)
-                pd6 = row_pointer(fn, b, 6, x, y)
-                ps7 = row_pointer(fo, b, 7, xp, y)
-                pd7 = row_pointer(fn, b, 7, x, y)
-                ps8 = row_pointer(fo, b, 8, xp, y)
-                pd8 = row_pointer(fn, b, 8, x, y)
-                pg0 = row_pointer(force, fb, 0, fxr, fyr)
-                pg1 = row_pointer(force, fb, 1, fxr, fyr)
-                pg2 = row_pointer(force, fb, 2, fxr, fyr)
-                stream_d2q9_trt(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
-                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
+                stream_d2q9_trt(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, evp, lbp, nz, has_force, k)
         if nt:
             store_fence()
         fix_rows_d2q9_trt(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,
@@ -1791,6 +1783,35 @@ def node_d2q9_rbgk_smagorinsky(fo, fn, tmp, b, x, y, z, ntype, usolid, face_kind
     fn[b, 6, x, y, z] = o[6]
     fn[b, 7, x, y, z] = o[7]
     fn[b, 8, x, y, z] = o[8]
+
+
+@njit(pipeline_class=NoAliasCompiler, **_ROW_OPTS)
+def row_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z0, z1, has_force, k):
+    if has_force:
+        for z in range(z0, z1):
+            o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z], k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
+    else:
+        for z in range(z0, z1):
+            o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
+            d0[z] = o[0]
+            d1[z] = o[1]
+            d2[z] = o[2]
+            d3[z] = o[3]
+            d4[z] = o[4]
+            d5[z] = o[5]
+            d6[z] = o[6]
+            d7[z] = o[7]
+            d8[z] = o[8]
 
 
 @njit(pipeline_class=WideNoAliasCompiler, **_ROW_OPTS)
@@ -2344,53 +2365,41 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kin
             fyr = y if has_force else 0
             special = rowflag[b, x, y] != ROW_PLAIN
             stream = nt
-            s0 = fo[b, 0, x, y]
-            d0 = fn[b, 0, x, y]
-            s1 = fo[b, 1, xm, y]
-            d1 = fn[b, 1, x, y]
-            s2 = fo[b, 2, x, y]
-            d2 = fn[b, 2, x, y]
-            s3 = fo[b, 3, x, y]
-            d3 = fn[b, 3, x, y]
-            s4 = fo[b, 4, xp, y]
-            d4 = fn[b, 4, x, y]
-            s5 = fo[b, 5, xm, y]
-            d5 = fn[b, 5, x, y]
-            s6 = fo[b, 6, xm, y]
-            d6 = fn[b, 6, x, y]
-            s7 = fo[b, 7, xp, y]
-            d7 = fn[b, 7, x, y]
-            s8 = fo[b, 8, xp, y]
-            d8 = fn[b, 8, x, y]
-            g0 = force[fb, 0, fxr, fyr]
-            g1 = force[fb, 1, fxr, fyr]
-            g2 = force[fb, 2, fxr, fyr]
-            if not stream:
-                if has_force:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_rbgk_smagorinsky_f((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), g0[z], g1[z], g2[z],
-                                         k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
-                else:
-                    for z in range(1, nz - 1):
-                        o = cell_d2q9_rbgk_smagorinsky((s0[z], s1[z], s2[z - 1], s3[z + 1], s4[z], s5[z - 1], s6[z + 1], s7[z - 1], s8[z + 1],), k)
-                        d0[z] = o[0]
-                        d1[z] = o[1]
-                        d2[z] = o[2]
-                        d3[z] = o[3]
-                        d4[z] = o[4]
-                        d5[z] = o[5]
-                        d6[z] = o[6]
-                        d7[z] = o[7]
-                        d8[z] = o[8]
+            s0 = row_pointer(fo, b, 0, x, y)
+            d0 = row_pointer(fn, b, 0, x, y)
+            s1 = row_pointer(fo, b, 1, xm, y)
+            d1 = row_pointer(fn, b, 1, x, y)
+            s2 = row_pointer(fo, b, 2, x, y)
+            d2 = row_pointer(fn, b, 2, x, y)
+            s3 = row_pointer(fo, b, 3, x, y)
+            d3 = row_pointer(fn, b, 3, x, y)
+            s4 = row_pointer(fo, b, 4, xp, y)
+            d4 = row_pointer(fn, b, 4, x, y)
+            s5 = row_pointer(fo, b, 5, xm, y)
+            d5 = row_pointer(fn, b, 5, x, y)
+            s6 = row_pointer(fo, b, 6, xm, y)
+            d6 = row_pointer(fn, b, 6, x, y)
+            s7 = row_pointer(fo, b, 7, xp, y)
+            d7 = row_pointer(fn, b, 7, x, y)
+            s8 = row_pointer(fo, b, 8, xp, y)
+            d8 = row_pointer(fn, b, 8, x, y)
+            g0 = row_pointer(force, fb, 0, fxr, fyr)
+            g1 = row_pointer(force, fb, 1, fxr, fyr)
+            g2 = row_pointer(force, fb, 2, fxr, fyr)
+            z1 = min(nz, 1)
+            n = nz - 2
+            if stream:
+                pass
+            elif n >= VEC:
+                zv = z1 + n - n % VEC
+                row_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z1, zv, has_force, k)
+                if zv < nz - 1:
+                    row_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                        d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, nz - 1 - VEC, nz - 1, has_force, k)
+            else:
+                row_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, z1, nz - 1, has_force, k)
             for e in range(2 if nz > 1 else 1):
                 z = 0 if e == 0 else nz - 1
                 if special and ntype[b, x, y, z] != FLUID:
@@ -2422,29 +2431,8 @@ def step_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kin
                     d7[z] = o[7]
                     d8[z] = o[8]
             if stream:
-                ps0 = row_pointer(fo, b, 0, x, y)
-                pd0 = row_pointer(fn, b, 0, x, y)
-                ps1 = row_pointer(fo, b, 1, xm, y)
-                pd1 = row_pointer(fn, b, 1, x, y)
-                ps2 = row_pointer(fo, b, 2, x, y)
-                pd2 = row_pointer(fn, b, 2, x, y)
-                ps3 = row_pointer(fo, b, 3, x, y)
-                pd3 = row_pointer(fn, b, 3, x, y)
-                ps4 = row_pointer(fo, b, 4, xp, y)
-                pd4 = row_pointer(fn, b, 4, x, y)
-                ps5 = row_pointer(fo, b, 5, xm, y)
-                pd5 = row_pointer(fn, b, 5, x, y)
-                ps6 = row_pointer(fo, b, 6, xm, y)
-                pd6 = row_pointer(fn, b, 6, x, y)
-                ps7 = row_pointer(fo, b, 7, xp, y)
-                pd7 = row_pointer(fn, b, 7, x, y)
-                ps8 = row_pointer(fo, b, 8, xp, y)
-                pd8 = row_pointer(fn, b, 8, x, y)
-                pg0 = row_pointer(force, fb, 0, fxr, fyr)
-                pg1 = row_pointer(force, fb, 1, fxr, fyr)
-                pg2 = row_pointer(force, fb, 2, fxr, fyr)
-                stream_d2q9_rbgk_smagorinsky(ps0, ps1, ps2, ps3, ps4, ps5, ps6, ps7, ps8,
-                    pd0, pd1, pd2, pd3, pd4, pd5, pd6, pd7, pd8, pg0, pg1, pg2, evp, lbp, nz, has_force, k)
+                stream_d2q9_rbgk_smagorinsky(s0, s1, s2, s3, s4, s5, s6, s7, s8,
+                    d0, d1, d2, d3, d4, d5, d6, d7, d8, g0, g1, g2, evp, lbp, nz, has_force, k)
         if nt:
             store_fence()
         fix_rows_d2q9_rbgk_smagorinsky(fo, fn, ntype, rowflag, rowspan, usolid, face_kind, fu_x, fu_y,

@@ -31,7 +31,7 @@ from .kernels_generated import STEP_KERNELS
 from .lattice import Lattice, get_lattice
 from .layout import GridLayout
 from .solids import SolidBodies
-from .stack import HOST_NT_MIN_BYTES, aligned_zeros
+from .stack import HOST_NT_MIN_BYTES, aligned_zeros, population_zeros
 from .state import StateIO
 
 DEVICES = ("numpy", "cpu", "cuda")
@@ -141,9 +141,15 @@ class LBM(FaceBoundaries, SolidBodies, BodyForce, ImposedVelocity, StateIO):
         self._model = COLLISIONS[collision]
         self._prm = make_params(dtype, self.tau, self.smagorinsky_constant, lat.d)
         full = (self._nb, lat.q) + self._view
-        # line-aligned buffers: large grids are written with non-temporal whole-line stores
-        self._f = aligned_zeros(full, dtype)
-        self._g = aligned_zeros(full, dtype)
+        # line-aligned buffers: large grids are written with non-temporal whole-line stores; on
+        # the CPU their planes are skewed against 4 KiB (mlprl.lbm.stack.population_zeros), the
+        # CUDA back end's host copies stay C-contiguous (one transfer each)
+        if device == "cpu":
+            self._f = population_zeros(full, dtype, 0)
+            self._g = population_zeros(full, dtype, 1)
+        else:
+            self._f = aligned_zeros(full, dtype)
+            self._g = aligned_zeros(full, dtype)
         #: destination size (bytes) from which the step kernel uses non-temporal stores (from
         #: this host's last-level cache size, :func:`mlprl.lbm.stack.host_nt_min_bytes`)
         self._nt_min_bytes = HOST_NT_MIN_BYTES

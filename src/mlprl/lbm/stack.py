@@ -19,6 +19,16 @@ where a copy moves two. :func:`stream_line` writes a whole, line-aligned 64-byte
 streaming store (``vmovntps``) that skips that read; :func:`store_fence` (``sfence``) orders
 those stores before the next kernel call; :func:`aligned_zeros` allocates the line-aligned
 population buffers they need.
+
+Skewed population planes (:func:`population_zeros`): a step reads q source rows and writes q
+destination rows at the same offset ``z`` of their planes. When a plane's size is a multiple of
+4 KiB (every power-of-two grid from 32x32 on), all 2q addresses share their low 12 bits: they
+fall into one set of the 8-way L1 data cache and the core's store-to-load check sees false
+(4K-aliasing) conflicts between them. The population buffers are therefore allocated with each
+plane padded so that consecutive planes start :data:`PLANE_SKEW_LINES` cache lines apart modulo
+4 KiB, and the second buffer :data:`BUFFER_SKEW_LINES` lines further (measured on a 2-core AMD
+EPYC, Zen 3, one thread, D2Q9 256x512 in cache: 190 MLUPS unpadded against 360 at 250x520, whose
+planes are not 4 KiB multiples; docs/performance.md).
 """
 
 from __future__ import annotations
@@ -37,13 +47,16 @@ from numba.extending import intrinsic
 
 @intrinsic
 def row_pointer(typingctx, arr, i0, i1, i2, i3):
-    """``row_pointer(a, b, i, x, y)`` -> pointer to ``a[b, i, x, y, 0]`` of a C-contiguous 5-D
-    array, so that ``p[z]`` is ``a[b, i, x, y, z]``.
+    """``row_pointer(a, b, i, x, y)`` -> pointer to ``a[b, i, x, y, 0]`` of a 5-D array whose last
+    axis is contiguous, so that ``p[z]`` is ``a[b, i, x, y, z]``.
 
-    The indices must lie in range (no wraparound, no bounds check); the pointer is valid while
-    ``a`` is alive. Any other array type is a typing error (the row would not be contiguous).
+    ``a`` is C-contiguous, or (layout ``A``) a :func:`population_zeros` buffer: C-contiguous
+    within each plane ``a[b, i]``, planes padded; the address uses the array's strides either
+    way. The caller guarantees the unit stride of the last axis for an ``A`` array (the solver
+    allocates its buffers so). The indices must lie in range (no wraparound, no bounds check);
+    the pointer is valid while ``a`` is alive. Other array types are a typing error.
     """
-    if not (isinstance(arr, types.Array) and arr.ndim == 5 and arr.layout == "C"):
+    if not (isinstance(arr, types.Array) and arr.ndim == 5 and arr.layout in ("C", "A")):
         return None
     idx = (i0, i1, i2, i3)
     if not all(isinstance(t, types.Integer) for t in idx):
@@ -242,6 +255,48 @@ def aligned_zeros(shape, dtype) -> np.ndarray:
     raw = np.zeros(nbytes + LINE_BYTES, dtype=np.uint8)
     start = (-raw.ctypes.data) % LINE_BYTES
     return raw[start:start + nbytes].view(dtype).reshape(shape)
+
+
+#: consecutive population planes start this many cache lines apart modulo 4 KiB (odd, so that
+#: the q <= 27 planes of a buffer fall into distinct line slots of a 4 KiB page)
+PLANE_SKEW_LINES = 5
+#: the second population buffer starts this many lines after the first modulo 4 KiB: with plane
+#: slots ``5 i`` and ``5 j + 2`` (mod 64) no source plane shares a slot with a destination
+#: plane while ``|i - j| < 26``
+BUFFER_SKEW_LINES = 2
+_PAGE_BYTES = 4096
+
+
+def population_zeros(shape, dtype, buffer_index: int = 0) -> np.ndarray:
+    """Zero-filled population buffer ``(nb, q, nx, ny, nz)`` with skewed, line-aligned planes.
+
+    Each plane ``a[b, i]`` is C-contiguous and starts on a cache-line boundary; the plane
+    stride is padded (by less than 4 KiB) so that it is :data:`PLANE_SKEW_LINES` lines modulo
+    4 KiB, and the first plane starts ``buffer_index * BUFFER_SKEW_LINES`` lines after a 4 KiB
+    boundary. The result is a strided view (numba layout ``A``) of one allocation; NumPy
+    code uses it like any array (``a.copy()`` is C-contiguous). Why: the module docstring.
+    """
+    dtype = np.dtype(dtype)
+    nb, q = int(shape[0]), int(shape[1])
+    plane_items = int(np.prod(shape[2:], dtype=np.int64))
+    item = dtype.itemsize
+    if LINE_BYTES % item:
+        raise ValueError(f"dtype itemsize must divide {LINE_BYTES}, got {item}")
+    plane_bytes = -(-plane_items * item // LINE_BYTES) * LINE_BYTES
+    skew = PLANE_SKEW_LINES * LINE_BYTES
+    plane_bytes += (skew - plane_bytes) % _PAGE_BYTES
+    offset = (buffer_index * BUFFER_SKEW_LINES * LINE_BYTES) % _PAGE_BYTES
+    total = nb * q * plane_bytes
+    raw = np.zeros(total + offset + _PAGE_BYTES, dtype=np.uint8)
+    start = (-raw.ctypes.data) % _PAGE_BYTES + offset
+    stride_items = plane_bytes // item
+    base = raw[start:start + total].view(dtype)
+    inner = tuple(int(s) for s in shape[2:])
+    inner_strides = tuple(int(np.prod(inner[k + 1:], dtype=np.int64)) * item
+                          for k in range(len(inner)))
+    return np.lib.stride_tricks.as_strided(
+        base, shape=(nb, q) + inner,
+        strides=(q * stride_items * item, stride_items * item) + inner_strides)
 
 
 @intrinsic
