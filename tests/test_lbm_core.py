@@ -248,3 +248,28 @@ def test_state_dict_round_trip_and_counters():
     sim.load_state_dict(state)
     sim.step(4)
     np.testing.assert_array_equal(sim.f, f4)
+
+
+@pytest.mark.parametrize("name,shape", [("D2Q9", (256, 512)), ("D3Q19", (32, 32, 32)),
+                                        ("D2Q9", (5, 7))])
+def test_population_buffers_have_skewed_line_aligned_planes(name, shape):
+    """The CPU solver's two population buffers: each plane C-contiguous and line-aligned, plane
+    stride PLANE_SKEW_LINES lines modulo 4 KiB, the second buffer BUFFER_SKEW_LINES lines after
+    the first modulo 4 KiB (mlprl.lbm.stack.population_zeros), whatever the grid; the user's
+    ``f`` is a view of the buffer, not a copy."""
+    from mlprl.lbm.stack import BUFFER_SKEW_LINES, LINE_BYTES, PLANE_SKEW_LINES
+
+    sim = LBM(name, shape, tau=0.8, dtype=np.float32, device="cpu")
+    f, g = sim._f, sim._g
+    item = f.itemsize
+    assert f.strides[-1] == item and g.strides[-1] == item
+    assert f.strides[1] % 4096 == PLANE_SKEW_LINES * LINE_BYTES
+    assert f.strides[1] >= int(np.prod(f.shape[2:])) * item
+    for buf, index in ((f, 0), (g, 1)):
+        assert buf.ctypes.data % 4096 == index * BUFFER_SKEW_LINES * LINE_BYTES
+        plane = buf[0, 1]
+        assert plane.flags.c_contiguous and plane.ctypes.data % LINE_BYTES == 0
+    sim.initialize(rho=np.full(shape, 1.01), u=np.zeros((len(shape),) + shape))
+    view = sim.f
+    assert np.shares_memory(view, sim._f)
+    np.testing.assert_array_equal(view.reshape(-1), sim._f.copy().reshape(-1))
