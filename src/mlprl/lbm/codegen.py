@@ -272,15 +272,14 @@ def stream_row_source(name: str, model: str) -> str:
     return "\n".join(L) + "\n"
 
 
-def kernel_source(name: str, model: str, mode: str = "restrict",
-                  inline_boundary: bool | None = None) -> str:
+def kernel_source(name: str, model: str, inline_boundary: bool | None = None) -> str:
     """Source of the fused CPU row kernel of one lattice x collision pair.
 
-    ``mode`` says how a row is updated. ``"rows"`` (D2Q9): one loop over numba array views of
-    the rows, storing to the destination rows directly (it vectorises with runtime alias
-    checks), the two end nodes inline. ``"restrict"`` (3-D lattices): rows addressed by raw
-    pointers (:func:`mlprl.lbm.stack.row_pointer`: no negative-index wraparound, so plain vector
-    loads) and updated by the ``noalias`` function of :func:`row_source`, the ends inline.
+    Rows are addressed by raw pointers (:func:`mlprl.lbm.stack.row_pointer`: no negative-index
+    wraparound, so plain vector loads, and valid for the solver's buffers with skewed planes,
+    :func:`mlprl.lbm.stack.population_zeros`, whose numba views would carry a run-time stride
+    that the loop vectoriser does not take); a row's interior is updated by the ``noalias``
+    function of :func:`row_source`, its two end nodes inline.
 
     ``inline_boundary`` (default True, every lattice) says how the non-FLUID nodes are updated.
     True: by the serial special-node pass :func:`fix_rows_source` (the unrolled boundary gather
@@ -294,9 +293,6 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
     120 s of CPU per D2Q9 variant then; as a separate serial function it adds about 20-30 s of
     CPU per 3-D variant.)
     """
-    if mode not in ("rows", "restrict"):
-        raise ValueError(f"mode must be 'rows' or 'restrict', got {mode!r}")
-    ptrs = mode == "restrict"
     lat = get_lattice(name)
     inline = True if inline_boundary is None else bool(inline_boundary)
     c = lat.c3
@@ -360,16 +356,9 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
     for i in range(q):
         xi = _src_index(c[i, 0], "x", "xm", "xp")
         yi = _src_index(c[i, 1], "y", "ym", "yp")
-        if ptrs:
-            L.append(f"            s{i} = row_pointer(fo, b, {i}, {xi}, {yi})")
-            L.append(f"            d{i} = row_pointer(fn, b, {i}, x, y)")
-        else:
-            L.append(f"            s{i} = fo[b, {i}, {xi}, {yi}]")
-            L.append(f"            d{i} = fn[b, {i}, x, y]")
-    if ptrs:
-        L += [f"            g{a} = row_pointer(force, fb, {a}, fxr, fyr)" for a in range(3)]
-    else:
-        L += [f"            g{a} = force[fb, {a}, fxr, fyr]" for a in range(3)]
+        L.append(f"            s{i} = row_pointer(fo, b, {i}, {xi}, {yi})")
+        L.append(f"            d{i} = row_pointer(fn, b, {i}, x, y)")
+    L += [f"            g{a} = row_pointer(force, fb, {a}, fxr, fyr)" for a in range(3)]
 
     cell = f"cell_{tag}"
     srcs = ", ".join(f"s{i}" for i in range(q))
@@ -404,55 +393,29 @@ def kernel_source(name: str, model: str, mode: str = "restrict",
                f"{e}        o = {cell}(({loads('zm', 'zp')},), k)"]
         return out + end_store(e, store)
 
-    if not ptrs:
-        store = "\n".join(f"                        d{i}[z] = o[{i}]" for i in range(q))
-        L += ["            if not stream:",
-              "                if has_force:",
-              "                    for z in range(1, nz - 1):",
-              f"                        o = {cell}_f(({loads('z - 1', 'z + 1')},), g0[z], g1[z], g2[z],",
-              "                                         k)",
-              store,
-              "                else:",
-              "                    for z in range(1, nz - 1):",
-              f"                        o = {cell}(({loads('z - 1', 'z + 1')},), k)",
-              store]
-        L += ends("            ", "d{i}[z]")
-    else:
-        # interior cells: whole vectors first, then the last VEC cells once more as one vector
-        # (a pull update is idempotent: recomputing a cell writes the same value) instead of a
-        # scalar remainder of up to VEC - 1 cells, each as costly as most of a vector iteration.
-        # (z bounds as computed ints: literal arguments would compile other specialisations.)
-        call = (f"            row_{tag}({srcs},\n"
-                f"                {dsts}, g0, g1, g2, {{lo}}, {{hi}}, has_force, k)")
-        ind = "    "
-        L += ["            z1 = min(nz, 1)",
-              "            n = nz - 2",
-              "            if stream:",
-              "                pass",
-              "            elif n >= VEC:",
-              "                zv = z1 + n - n % VEC",
-              ind + call.format(lo="z1", hi="zv").replace("\n", "\n" + ind),
-              "                if zv < nz - 1:",
-              2 * ind + call.format(lo="nz - 1 - VEC", hi="nz - 1").replace("\n", "\n" + 2 * ind),
-              "            else:",
-              ind + call.format(lo="z1", hi="nz - 1").replace("\n", "\n" + ind)]
-        L += ends("            ", "d{i}[z]")
+    # interior cells: whole vectors first, then the last VEC cells once more as one vector
+    # (a pull update is idempotent: recomputing a cell writes the same value) instead of a
+    # scalar remainder of up to VEC - 1 cells, each as costly as most of a vector iteration.
+    # (z bounds as computed ints: literal arguments would compile other specialisations.)
+    call = (f"            row_{tag}({srcs},\n"
+            f"                {dsts}, g0, g1, g2, {{lo}}, {{hi}}, has_force, k)")
+    ind = "    "
+    L += ["            z1 = min(nz, 1)",
+          "            n = nz - 2",
+          "            if stream:",
+          "                pass",
+          "            elif n >= VEC:",
+          "                zv = z1 + n - n % VEC",
+          ind + call.format(lo="z1", hi="zv").replace("\n", "\n" + ind),
+          "                if zv < nz - 1:",
+          2 * ind + call.format(lo="nz - 1 - VEC", hi="nz - 1").replace("\n", "\n" + 2 * ind),
+          "            else:",
+          ind + call.format(lo="z1", hi="nz - 1").replace("\n", "\n" + ind)]
+    L += ends("            ", "d{i}[z]")
     # streaming rows: the whole row through line buffers and non-temporal stores
-    L += ["            if stream:"]
-    if ptrs:
-        ps, pd, pg = srcs, dsts, "g0, g1, g2"
-    else:
-        for i in range(q):
-            xi = _src_index(c[i, 0], "x", "xm", "xp")
-            yi = _src_index(c[i, 1], "y", "ym", "yp")
-            L.append(f"                ps{i} = row_pointer(fo, b, {i}, {xi}, {yi})")
-            L.append(f"                pd{i} = row_pointer(fn, b, {i}, x, y)")
-        L += [f"                pg{a} = row_pointer(force, fb, {a}, fxr, fyr)" for a in range(3)]
-        ps = ", ".join(f"ps{i}" for i in range(q))
-        pd = ", ".join(f"pd{i}" for i in range(q))
-        pg = "pg0, pg1, pg2"
-    L += [f"                stream_{tag}({ps},",
-          f"                    {pd}, {pg}, evp, lbp, nz, has_force, k)"]
+    L += ["            if stream:",
+          f"                stream_{tag}({srcs},",
+          f"                    {dsts}, g0, g1, g2, evp, lbp, nz, has_force, k)"]
     if not inline:
         L += [
               # rows holding a non-FLUID node (plain path): those nodes through the node function
@@ -766,30 +729,17 @@ VEC = 8
 '''
 
 
-def _mode(name: str) -> str:
-    """Every lattice: restrict row functions over raw row pointers.
-
-    The solver's population buffers have skewed planes (layout ``A`` to numba,
-    :func:`mlprl.lbm.stack.population_zeros`); numba's views of such rows carry a run-time
-    stride, which the loop vectoriser does not take, while raw row pointers do. (``"rows"``, the
-    earlier D2Q9 form over views of C-contiguous buffers, stays available in
-    :func:`kernel_source`.)"""
-    get_lattice(name)
-    return "restrict"
-
-
-def module_source(mode=_mode) -> str:
+def module_source() -> str:
     parts = [HEADER]
     for name in LATTICE_NAMES:
         for model in MODELS:
             parts.append("\n\n" + cell_source(name, model, False))
             parts.append("\n\n" + cell_source(name, model, True))
             parts.append("\n\n" + node_source(name, model))
-            if mode(name) == "restrict":
-                parts.append("\n\n" + row_source(name, model))
+            parts.append("\n\n" + row_source(name, model))
             parts.append("\n\n" + stream_row_source(name, model))
             parts.append("\n\n" + fix_rows_source(name, model))
-            parts.append("\n\n" + kernel_source(name, model, mode(name)))
+            parts.append("\n\n" + kernel_source(name, model))
     table = ["\n\nSTEP_KERNELS = {"]
     for name in LATTICE_NAMES:
         for model in MODELS:

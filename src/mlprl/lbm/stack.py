@@ -273,7 +273,7 @@ def population_zeros(shape, dtype, buffer_index: int = 0) -> np.ndarray:
     Each plane ``a[b, i]`` is C-contiguous and starts on a cache-line boundary; the plane
     stride is padded (by less than 4 KiB) so that it is :data:`PLANE_SKEW_LINES` lines modulo
     4 KiB, and the first plane starts ``buffer_index * BUFFER_SKEW_LINES`` lines after a 4 KiB
-    boundary. The result is a strided view (numba layout ``A``) of one allocation; NumPy
+    boundary. The result is a view (numba layout ``A``) of one allocation; NumPy
     code uses it like any array (``a.copy()`` is C-contiguous). Why: the module docstring.
     """
     dtype = np.dtype(dtype)
@@ -289,14 +289,9 @@ def population_zeros(shape, dtype, buffer_index: int = 0) -> np.ndarray:
     total = nb * q * plane_bytes
     raw = np.zeros(total + offset + _PAGE_BYTES, dtype=np.uint8)
     start = (-raw.ctypes.data) % _PAGE_BYTES + offset
-    stride_items = plane_bytes // item
-    base = raw[start:start + total].view(dtype)
-    inner = tuple(int(s) for s in shape[2:])
-    inner_strides = tuple(int(np.prod(inner[k + 1:], dtype=np.int64)) * item
-                          for k in range(len(inner)))
-    return np.lib.stride_tricks.as_strided(
-        base, shape=(nb, q) + inner,
-        strides=(q * stride_items * item, stride_items * item) + inner_strides)
+    planes = raw[start:start + total].view(dtype).reshape(nb * q, plane_bytes // item)
+    # splitting axes of the planes' view needs no copy (copy=False raises if it did)
+    return planes[:, :plane_items].reshape(tuple(shape), copy=False)
 
 
 @intrinsic
